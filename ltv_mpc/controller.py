@@ -1,0 +1,688 @@
+"""One agent's MPC by successive linearization: linearize -> assemble -> solve -> shift.
+
+Each call of :meth:`MPC.solve`:
+
+1. takes the previous plan shifted by one step (its last input replaced by the terminal feedback
+   ``u_bar + K (x_N - x_bar)``) and rolls it out on the nonlinear RK4 model from the measured
+   state, so the reference ``(X_ref, U_ref)`` is dynamically consistent;
+2. linearizes the RK4 map along it (exact sensitivities), giving the affine LTV model
+   ``x_{k+1} = A_k x_k + B_k u_k + c_k``;
+3. writes the QP's values into the fixed pattern (inputs limited to a trust region
+   ``|u_k - u_ref,k| <= tr`` that is inactive at a fixed point) and solves it warm-started;
+4. for the ellipsoidal terminal set on a pure QP backend, adds tangent cuts and re-solves while
+   the plan leaves the ellipsoid by more than ``cut_tolerance``;
+5. rolls the planned inputs out on the nonlinear model and records the gap between the QP's
+   linear prediction and that rollout.
+
+The first call (or the first after :meth:`MPC.reset`) iterates steps 2-4 to convergence with a
+proximal term (a cold-start SQP); later calls do one QP (real-time iteration) unless
+``sqp_iterations > 1``.
+
+The terminal constraint ``||x_N - x_bar||_P <= alpha`` carries an exact-penalty slack
+``s >= 0`` with cost ``slack_weight * s``: whenever the hard problem is feasible and its
+multiplier is below ``slack_weight`` the slack is zero and the constraint is exact; when the
+hard problem is infeasible (a quadcopter 5 m up cannot stop at the platform within 3 s) the
+solve still returns the plan that misses the set least, and the plan reports by how much.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from ltv_mpc.discretize import linearize, rollout
+from ltv_mpc.errors import ConfigError, DimensionError, bad_value
+from ltv_mpc.models.base import FloatArray, Model
+from ltv_mpc.qp.assemble import QPProblem, TerminalCone
+from ltv_mpc.qp.layout import build_layout
+from ltv_mpc.solvers.base import Backend, SolveResult, SolveStatus, backend_info, make_backend
+
+logger = logging.getLogger(__name__)
+
+TERMINAL_MODES = ("ellipsoid", "polytope", "none")
+
+
+@dataclass(frozen=True, kw_only=True)
+class TerminalReport:
+    """How the plan met the terminal constraint.
+
+    Attributes
+    ----------
+    mode
+        ``"ellipsoid"``, ``"polytope"`` or ``"none"``.
+    alpha
+        Radius used at this step (P-norm).
+    distance
+        ``||x_N - x_bar||_P`` of the QP plan.
+    nominal_distance
+        ``||x_hat_N - x_bar||_P`` of the nonlinear rollout of the planned inputs.
+    hard_satisfied
+        Whether the QP plan meets the hard constraint (within ``cut_tolerance`` of alpha for
+        cutting planes); always true for ``"none"``.
+    miss
+        ``max(0, distance - alpha)``: how far the plan is outside the set.
+    slack
+        Value of the exact-penalty slack.
+    cuts
+        Cutting planes active in the QP at the last solve (``"ellipsoid"`` on QP backends).
+    resolves
+        Extra warm-started solves spent on cuts at this step.
+    """
+
+    mode: str
+    alpha: float
+    distance: float
+    nominal_distance: float
+    hard_satisfied: bool
+    miss: float
+    slack: float
+    cuts: int
+    resolves: int
+
+
+@dataclass(frozen=True, kw_only=True)
+class Plan:
+    """The result of one MPC step.
+
+    Attributes
+    ----------
+    states
+        QP prediction ``x_0 .. x_N``, shape (N + 1, nx).
+    inputs
+        Planned inputs ``u_0 .. u_{N-1}``, shape (N, nu) (the fallback inputs on a fallback).
+    outputs
+        ``C x`` of :attr:`states`, shape (N + 1, 3).
+    nominal_states
+        Nonlinear RK4 rollout of :attr:`inputs` from ``x_0`` (the paper's nominal trajectory,
+        eq. 2), shape (N + 1, nx).
+    nominal_outputs
+        ``C x`` of :attr:`nominal_states`, shape (N + 1, 3).
+    status
+        Status of the last QP solve of the step.
+    iterations
+        Solver iterations, summed over the QP solves of the step.
+    qp_solves
+        QP solves in this step (SQP iterations and cut re-solves).
+    sqp_iterations
+        Linearizations in this step.
+    timing
+        Milliseconds: ``linearize``, ``assemble``, ``solve``, ``predict`` and ``total``.
+    prediction_gap
+        ``max_k ||C (x_k - x_hat_k)||``, in metres: how far the QP's linear prediction is from
+        the nonlinear rollout of the same inputs.
+    terminal
+        Terminal-constraint report.
+    fallback
+        Whether the solve failed and the shifted previous plan was applied instead.
+    cost
+        The paper's cost (eq. 5, rectangle rule) of the nominal rollout, dimensionless.
+    theta, x_bar, u_bar
+        Rendezvous point, shape (3,), and its steady state.
+    """
+
+    states: FloatArray
+    inputs: FloatArray
+    outputs: FloatArray
+    nominal_states: FloatArray
+    nominal_outputs: FloatArray
+    status: SolveStatus
+    iterations: int
+    qp_solves: int
+    sqp_iterations: int
+    timing: dict[str, float]
+    prediction_gap: float
+    terminal: TerminalReport
+    fallback: bool
+    cost: float
+    theta: FloatArray
+    x_bar: FloatArray
+    u_bar: FloatArray
+
+    @property
+    def first_input(self) -> FloatArray:
+        """The input to apply now, shape (nu,)."""
+        return self.inputs[0]
+
+
+@dataclass(frozen=True, kw_only=True)
+class MPCOptions:
+    """Numerical options of :class:`MPC` (all keyword-only, all with documented defaults).
+
+    Parameters
+    ----------
+    trust_region
+        Half-width of the input trust region as a fraction of each input's range.
+    proximal
+        Weight of ``||u - u_ref||^2`` at real-time steps (0: none).
+    sqp_iterations
+        Linearizations per real-time step.
+    cold_start_iterations
+        Maximum SQP iterations of the cold start.
+    cold_start_proximal
+        Proximal weight of the cold-start SQP.
+    cold_start_tolerance
+        Cold start converged when ``max |u_new - u_ref|`` over the horizon, relative to each
+        input's range, is below this and the prediction gap is below ``gap_tolerance``.
+    gap_tolerance
+        Prediction-gap tolerance of the cold start, in metres.
+    polytope_facets
+        Facets of the inner polygon of each norm constraint (pure QP backends).
+    terminal_facets
+        Facets per coordinate pair of the terminal inner polytope (``terminal="polytope"``).
+    n_cuts
+        Preallocated cutting-plane rows (``terminal="ellipsoid"`` on QP backends).
+    cut_tolerance
+        Accepted relative violation of the ellipsoid by a cut-plane solution
+        (``distance <= alpha (1 + cut_tolerance) + s``).
+    max_cut_resolves
+        Extra warm-started solves per QP for cuts.
+    soft_terminal
+        Whether the terminal constraint has the exact-penalty slack (recommended).
+    slack_weight
+        Linear cost of the slack (must exceed the constraint's multiplier to be exact).
+    max_fallbacks
+        Consecutive fallbacks after which the warm start is forgotten.
+    """
+
+    trust_region: float = 0.25
+    proximal: float = 0.0
+    sqp_iterations: int = 1
+    cold_start_iterations: int = 60
+    cold_start_proximal: float = 0.5
+    cold_start_tolerance: float = 1e-3
+    gap_tolerance: float = 1e-3
+    polytope_facets: int = 8
+    terminal_facets: int = 8
+    n_cuts: int = 6
+    cut_tolerance: float = 0.01
+    max_cut_resolves: int = 4
+    soft_terminal: bool = True
+    slack_weight: float = 1e3
+    max_fallbacks: int = 5
+
+    def __post_init__(self) -> None:
+        positive = ("trust_region", "slack_weight", "cold_start_tolerance", "gap_tolerance",
+                    "cut_tolerance")
+        for name in positive:
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise bad_value(name, value, "a positive finite number")
+        for name in ("proximal", "cold_start_proximal"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise bad_value(name, value, "a non-negative finite number")
+        for name in ("sqp_iterations", "cold_start_iterations", "n_cuts", "max_fallbacks"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and value >= 1):
+                raise bad_value(name, value, "an integer >= 1")
+        if not (isinstance(self.max_cut_resolves, int) and self.max_cut_resolves >= 0):
+            raise bad_value("max_cut_resolves", self.max_cut_resolves, "an integer >= 0")
+
+
+def weight_matrix(name: str, value: ArrayLike, size: int) -> FloatArray:
+    """A weight from a diagonal (length ``size``) or a full matrix, checked positive definite.
+
+    Raises
+    ------
+    ConfigError
+        If the shape is wrong, an entry is not finite, or the matrix is not symmetric positive
+        definite.
+    """
+    arr = np.asarray(value, dtype=float)
+    if arr.shape == (size,):
+        arr = np.diag(arr)
+    if arr.shape != (size, size):
+        raise DimensionError(
+            f"{name}: got shape {arr.shape}, expected ({size},) or ({size}, {size})")
+    if not np.all(np.isfinite(arr)):
+        raise bad_value(name, value, "finite entries")
+    if not np.allclose(arr, arr.T, atol=1e-12):
+        raise bad_value(name, "a non-symmetric matrix", "a symmetric matrix")
+    if np.min(np.linalg.eigvalsh(arr)) <= 0:
+        raise bad_value(name, np.diag(arr).tolist(), "a positive-definite weight")
+    return arr
+
+
+def paper_cost(X: FloatArray, U: FloatArray, x_bar: FloatArray, u_bar: FloatArray,
+               Q: FloatArray, R: FloatArray, P: FloatArray, dt: float) -> float:
+    """The paper's cost (eq. 5) of a trajectory, the integral by the rectangle rule.
+
+    ``sum_k dt (||x_k - x_bar||_Q^2 + ||u_k - u_bar||_R^2) + ||x_N - x_bar||_P^2``.
+    """
+    dX = X[:-1] - x_bar
+    dU = U - u_bar
+    dN = X[-1] - x_bar
+    stage = np.einsum("ki,ij,kj->", dX, Q, dX) + np.einsum("ki,ij,kj->", dU, R, dU)
+    return float(dt * stage + dN @ P @ dN)
+
+
+@dataclass
+class _Memory:
+    """What the controller remembers between calls."""
+
+    inputs: FloatArray | None = None
+    nominal_terminal: FloatArray | None = None
+    z: FloatArray | None = None
+    y: FloatArray | None = None
+    fallbacks: int = 0
+    cuts: list[FloatArray] = field(default_factory=list)
+
+
+class MPC:
+    """Linearized MPC of one agent, with its own QP workspace and memory.
+
+    Parameters
+    ----------
+    model
+        The vehicle model.
+    horizon
+        Prediction horizon ``T``, in seconds (a multiple of ``dt``).
+    dt
+        Sampling period, in seconds.
+    Q, R
+        Stage weights: diagonals (lengths nx, nu) or full matrices, positive definite.
+    solver
+        ``"osqp"`` (native, default), ``"clarabel"`` (native, exact cones) or any qpsolvers
+        backend name (``"piqp"``, ``"daqp"``, ...).
+    terminal
+        ``"ellipsoid"`` (default), ``"polytope"`` or ``"none"``.
+    terminal_weight
+        Terminal weight ``P``, shape (nx, nx); default the Chen-Allgower weight of
+        :func:`terminal_sets.compute_terminal_ingredients`.
+    terminal_gain
+        Local feedback ``K``, shape (nu, nx), used to extend the shifted plan; default from the
+        same ingredients.
+    alpha
+        Default terminal radius (P-norm); default the ingredients' ``alpha_bar``.
+    ingredients
+        Precomputed :class:`terminal_sets.TerminalIngredients` (skips their computation).
+    solver_settings
+        Backend settings overriding its defaults.
+    options
+        :class:`MPCOptions`, or a mapping of its fields.
+    """
+
+    def __init__(self, model: Model, *, horizon: float, dt: float, Q: ArrayLike, R: ArrayLike,
+                 solver: str = "osqp", terminal: str = "ellipsoid",
+                 terminal_weight: ArrayLike | None = None, terminal_gain: ArrayLike | None = None,
+                 alpha: float | None = None, ingredients: Any = None,
+                 solver_settings: Mapping[str, Any] | None = None,
+                 options: MPCOptions | Mapping[str, Any] | None = None) -> None:
+        if not isinstance(model, Model):
+            raise bad_value("model", type(model).__name__, "a Quadcopter, Boat or Model")
+        self.model = model
+        self.dt = _positive("dt", dt)
+        horizon = _positive("horizon", horizon)
+        steps = horizon / self.dt
+        if abs(steps - round(steps)) > 1e-9 * max(1.0, steps) or round(steps) < 1:
+            raise bad_value("horizon", horizon, f"a positive multiple of dt = {self.dt}")
+        self.N = round(steps)
+        self.horizon = horizon
+        self.Q = weight_matrix("Q", Q, model.nx)
+        self.R = weight_matrix("R", R, model.nu)
+        if terminal not in TERMINAL_MODES:
+            raise bad_value("terminal", terminal, f"one of {', '.join(TERMINAL_MODES)}")
+        self.terminal = terminal
+        if options is None:
+            options = MPCOptions()
+        elif isinstance(options, Mapping):
+            options = _options_from_mapping(options)
+        self.options = options
+        info = backend_info(solver)
+        self.solver = solver
+        self.ingredients = self._ingredients(ingredients, terminal_weight, terminal_gain, alpha)
+        self.P_terminal = (self.ingredients.P if terminal_weight is None
+                           else weight_matrix("terminal_weight", terminal_weight, model.nx))
+        self.K = (np.asarray(self.ingredients.K, dtype=float) if terminal_gain is None
+                  else _matrix("terminal_gain", terminal_gain, (model.nu, model.nx)))
+        self.alpha_bar = float(self.ingredients.alpha_bar if alpha is None
+                               else _positive("alpha", alpha))
+        self._conic = info.conic
+        self.memory = _Memory()
+        self._build(make_backend(solver, solver_settings))
+
+    # -- construction --------------------------------------------------------------------------
+    def _ingredients(self, ingredients: Any, P: ArrayLike | None, K: ArrayLike | None,
+                     alpha: float | None) -> Any:
+        if ingredients is not None:
+            return ingredients
+        if P is not None and K is not None and alpha is not None:
+            from terminal_sets import TerminalIngredients
+
+            return TerminalIngredients(kind=self.model.kind, K=np.asarray(K, dtype=float),
+                                       P=np.asarray(P, dtype=float), kappa=float("nan"),
+                                       kappa_bound=float("nan"), r1=float("nan"),
+                                       alpha_bar=float(alpha), binding_constraint="user")
+        from terminal_sets import compute_terminal_ingredients
+
+        return compute_terminal_ingredients(self.model, self.Q, self.R)
+
+    def _build(self, backend: Backend) -> None:
+        opts = self.options
+        m = self.model
+        cone = self._conic and self.terminal == "ellipsoid"
+        rows = {"ellipsoid": "cone" if cone else "cuts", "polytope": "polytope",
+                "none": "none"}[self.terminal]
+        self._polytope = None
+        n_term = opts.n_cuts
+        if rows == "polytope":
+            from terminal_sets import inner_polytope
+
+            self._polytope = inner_polytope(self.P_terminal, opts.terminal_facets)
+            n_term = self._polytope.H.shape[0]
+        self.layout = build_layout(m, N=self.N, Q=self.Q, R=self.R, terminal_rows=rows,
+                                   n_term=n_term, polytope_facets=opts.polytope_facets,
+                                   variant="conic" if self._conic else "qp")
+        prob = QPProblem.empty(self.layout)
+        self.problem = prob
+        prob.set_state_boxes(m.x_lower, m.x_upper)
+        prob.set_norm_polygons()
+        prob.set_slack_bounds(np.inf if (opts.soft_terminal and rows != "none") else 0.0)
+        self._trust = opts.trust_region * (m.u_upper - m.u_lower)
+        self._u_range = m.u_upper - m.u_lower
+        self._set_weights(prob, opts.cold_start_proximal)
+        x_bar, u_bar = m.steady_state(np.zeros(3))
+        U0 = np.tile(u_bar, (self.N, 1))
+        X0 = rollout(m, x_bar, U0, self.dt)
+        self._write_step(prob, x_bar, X0, U0, x_bar, u_bar, self.alpha_bar, opts.proximal)
+        if self._polytope is not None:
+            prob.set_terminal_rows(self._polytope.H, self._polytope.h * self.alpha_bar
+                                   + self._polytope.H @ x_bar)
+        if rows == "cone":
+            prob.terminal_cone = TerminalCone(L=np.linalg.cholesky(self.P_terminal),
+                                              x_bar=x_bar, alpha=self.alpha_bar)
+        backend.setup(prob)
+        self.backend = backend
+        self._buffers = (np.empty((self.N, m.nx, m.nx)), np.empty((self.N, m.nx, m.nu)),
+                         np.empty((self.N, m.nx)))
+        self._X_ref = np.empty((self.N + 1, m.nx))
+        self._X_nom = np.empty((self.N + 1, m.nx))
+        self._current_prox = opts.cold_start_proximal
+
+    def _set_weights(self, prob: QPProblem, proximal: float) -> None:
+        prob.set_weights(Q=self.Q, R=self.R, P_terminal=self.P_terminal, dt=self.dt,
+                         proximal=proximal, slack_quadratic=1.0)
+        self._current_prox = proximal
+
+    # -- public API ------------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget the previous plan, the duals and the cuts (the next solve cold-starts)."""
+        self.memory = _Memory()
+
+    def solve(self, x0: ArrayLike, theta: ArrayLike, *, alpha: float | None = None) -> Plan:
+        """Solve the OCP at the measured state ``x0`` for the rendezvous point ``theta``.
+
+        Parameters
+        ----------
+        x0
+            Measured state, shape (nx,).
+        theta
+            Rendezvous point in output space, shape (3,), in metres.
+        alpha
+            Terminal radius for this step (P-norm); default :attr:`alpha_bar`.
+
+        Returns
+        -------
+        Plan
+            Never raises on a failed QP: a failure gives ``plan.fallback = True``.
+        """
+        t_start = time.perf_counter()
+        x0 = _vector("x0", x0, self.model.nx)
+        theta_arr = _vector("theta", theta, 3)
+        alpha_k = self.alpha_bar if alpha is None else _positive("alpha", alpha)
+        x_bar, u_bar = self.model.steady_state(theta_arr)
+        cold = self.memory.inputs is None
+        U_ref = self._shifted_inputs(x_bar, u_bar)
+        timing = {"linearize": 0.0, "assemble": 0.0, "solve": 0.0, "predict": 0.0}
+        iterations = qp_solves = resolves = 0
+        max_sqp = self.options.cold_start_iterations if cold else self.options.sqp_iterations
+        proximal = self.options.cold_start_proximal if cold else self.options.proximal
+        result: SolveResult | None = None
+        U_plan = U_ref
+        X_plan = self._X_ref
+        sqp = 0
+        for sqp in range(1, max_sqp + 1):
+            t0 = time.perf_counter()
+            X_ref = rollout(self.model, x0, U_ref, self.dt, out=self._X_ref)
+            Ad, Bd, F = linearize(self.model, X_ref, U_ref, self.dt, out=self._buffers)
+            t1 = time.perf_counter()
+            if proximal != self._current_prox:
+                self._set_weights(self.problem, proximal)
+            self._write_step(self.problem, x0, X_ref, U_ref, x_bar, u_bar, alpha_k, proximal,
+                             Ad=Ad, Bd=Bd, F=F)
+            self.backend.update(self.problem)
+            self._warm_start(X_ref, U_ref)
+            t2 = time.perf_counter()
+            result, n_iter, n_solves, n_resolves = self._solve_with_cuts(x_bar, alpha_k)
+            t3 = time.perf_counter()
+            timing["linearize"] += 1e3 * (t1 - t0)
+            timing["assemble"] += 1e3 * (t2 - t1)
+            timing["solve"] += 1e3 * (t3 - t2)
+            iterations += n_iter
+            qp_solves += n_solves
+            resolves += n_resolves
+            if not result.status.usable:
+                break
+            assert result.x is not None
+            X_plan, U_plan = self._unpack(result.x)
+            step = np.max(np.abs(U_plan - U_ref) / self._u_range)
+            U_ref = U_plan
+            if not cold and sqp >= max_sqp:
+                break
+            if cold and step < self.options.cold_start_tolerance:
+                gap = self._gap(x0, X_plan, U_plan)
+                if gap < self.options.gap_tolerance:
+                    break
+        assert result is not None
+        t4 = time.perf_counter()
+        fallback = not result.status.usable
+        if fallback:
+            U_plan = self._fallback_inputs(x_bar, u_bar)
+            self.memory.fallbacks += 1
+            if self.memory.fallbacks >= self.options.max_fallbacks:
+                logger.warning("%s: %d consecutive fallbacks, warm start reset",
+                               self.model.kind, self.memory.fallbacks)
+                self.memory.z = self.memory.y = None
+                self.memory.fallbacks = 0
+                self.memory.cuts = []
+        else:
+            assert result.x is not None
+            self.memory.fallbacks = 0
+            self.memory.z = result.x
+            self.memory.y = result.y
+        X_nom = rollout(self.model, x0, U_plan, self.dt)
+        if fallback:
+            X_plan = X_nom
+        self.memory.inputs = U_plan
+        self.memory.nominal_terminal = X_nom[-1]
+        t5 = time.perf_counter()
+        timing["predict"] = 1e3 * (t5 - t4)
+        timing["total"] = 1e3 * (t5 - t_start)
+        C = self.model.C
+        gap = float(np.max(np.linalg.norm((X_plan - X_nom) @ C.T, axis=1)))
+        slack = 0.0 if fallback or result.x is None else float(max(result.x[-1], 0.0))
+        report = self._terminal_report(X_plan[-1], X_nom[-1], x_bar, alpha_k, slack, resolves)
+        return Plan(states=X_plan.copy(), inputs=U_plan.copy(), outputs=X_plan @ C.T,
+                    nominal_states=X_nom, nominal_outputs=X_nom @ C.T, status=result.status,
+                    iterations=iterations, qp_solves=qp_solves, sqp_iterations=sqp,
+                    timing=timing, prediction_gap=gap, terminal=report, fallback=fallback,
+                    cost=paper_cost(X_nom, U_plan, x_bar, u_bar, self.Q, self.R,
+                                    self.P_terminal, self.dt),
+                    theta=theta_arr, x_bar=x_bar, u_bar=u_bar)
+
+    # -- steps ---------------------------------------------------------------------------------
+    def _shifted_inputs(self, x_bar: FloatArray, u_bar: FloatArray) -> FloatArray:
+        """Previous inputs shifted by one step, the terminal feedback appended, clipped to U."""
+        mem = self.memory
+        m = self.model
+        if mem.inputs is None:
+            return np.tile(u_bar, (self.N, 1))
+        U = np.empty_like(mem.inputs)
+        U[:-1] = mem.inputs[1:]
+        assert mem.nominal_terminal is not None
+        U[-1] = u_bar + self.K @ (mem.nominal_terminal - x_bar)
+        return np.clip(U, m.u_lower, m.u_upper)
+
+    def _fallback_inputs(self, x_bar: FloatArray, u_bar: FloatArray) -> FloatArray:
+        """The candidate of the feasibility proof: shifted plan plus terminal feedback."""
+        return self._shifted_inputs(x_bar, u_bar)
+
+    def _write_step(self, prob: QPProblem, x0: FloatArray, X_ref: FloatArray, U_ref: FloatArray,
+                    x_bar: FloatArray, u_bar: FloatArray, alpha: float, proximal: float, *,
+                    Ad: FloatArray | None = None, Bd: FloatArray | None = None,
+                    F: FloatArray | None = None) -> None:
+        m = self.model
+        if Ad is None or Bd is None or F is None:
+            Ad, Bd, F = linearize(m, X_ref, U_ref, self.dt)
+        prob.set_initial_state(x0)
+        prob.set_dynamics(Ad, Bd, F, X_ref, U_ref)
+        prob.set_linear_cost(Q=self.Q, R=self.R, P_terminal=self.P_terminal, dt=self.dt,
+                             x_bar=x_bar, u_bar=u_bar, U_ref=U_ref, proximal=proximal,
+                             slack_linear=self.options.slack_weight)
+        prob.set_input_bounds(m.u_lower, m.u_upper, U_ref, self._trust)
+        if self.terminal == "none":
+            return
+        if prob.terminal_cone is not None:
+            prob.terminal_cone.x_bar = x_bar
+            prob.terminal_cone.alpha = alpha
+        elif self._polytope is not None:
+            pt = self._polytope
+            offset = pt.h * alpha + pt.H @ x_bar
+            prob.u[self.layout.rows_term] = offset
+        elif self.terminal == "ellipsoid":
+            self._start_cuts(X_ref[-1], x_bar, alpha)
+
+    # -- cutting planes ------------------------------------------------------------------------
+    def _start_cuts(self, x_ref_N: FloatArray, x_bar: FloatArray, alpha: float) -> None:
+        """Keep the remembered cuts (valid for any centre and radius), add the reference's."""
+        self._add_cut(x_ref_N - x_bar)
+        self._write_cuts(x_bar, alpha)
+
+    def _add_cut(self, d: FloatArray) -> bool:
+        from terminal_sets import tangent_cut
+
+        g = tangent_cut(d, self.P_terminal)
+        if g is None:
+            return False
+        cuts = self.memory.cuts
+        cuts.append(g)
+        if len(cuts) > self.layout.n_term:
+            del cuts[0]
+        return True
+
+    def _write_cuts(self, x_bar: FloatArray, alpha: float) -> None:
+        n = self.layout.n_term
+        G = np.zeros((n, self.model.nx))
+        offset = np.full(n, np.nan)
+        for i, g in enumerate(self.memory.cuts):
+            G[i] = g
+            offset[i] = alpha + g @ x_bar
+        self.problem.set_terminal_rows(G, offset)
+
+    def _solve_with_cuts(self, x_bar: FloatArray, alpha: float,
+                         ) -> tuple[SolveResult, int, int, int]:
+        result = self.backend.solve()
+        iterations = max(result.iterations, 0)
+        solves = 1
+        resolves = 0
+        if self.layout.terminal_rows != "cuts":
+            return result, iterations, solves, resolves
+        from terminal_sets import p_norm
+
+        tol = self.options.cut_tolerance
+        while result.status.usable and resolves < self.options.max_cut_resolves:
+            assert result.x is not None
+            d = result.x[self.layout.x_cols[-1]] - x_bar
+            slack = max(float(result.x[-1]), 0.0)
+            if float(p_norm(d, self.P_terminal)) <= alpha * (1.0 + tol) + slack:
+                break
+            if not self._add_cut(d):
+                break
+            self._write_cuts(x_bar, alpha)
+            self.backend.update(self.problem)
+            self.backend.warm_start(result.x, result.y)
+            result = self.backend.solve()
+            iterations += max(result.iterations, 0)
+            solves += 1
+            resolves += 1
+        return result, iterations, solves, resolves
+
+    def _warm_start(self, X_ref: FloatArray, U_ref: FloatArray) -> None:
+        if not self.backend.warm_startable:
+            return
+        z = np.empty(self.layout.n)
+        z[self.layout.x_cols] = X_ref
+        z[self.layout.u_cols] = U_ref
+        z[-1] = 0.0
+        y = None
+        if self.memory.y is not None:
+            y = self.memory.y[self.layout.y_shift]
+        self.backend.warm_start(z, y)
+
+    # -- results -------------------------------------------------------------------------------
+    def _unpack(self, z: FloatArray) -> tuple[FloatArray, FloatArray]:
+        return z[self.layout.x_cols], z[self.layout.u_cols]
+
+    def _gap(self, x0: FloatArray, X_plan: FloatArray, U_plan: FloatArray) -> float:
+        X_nom = rollout(self.model, x0, U_plan, self.dt, out=self._X_nom)
+        return float(np.max(np.abs((X_plan - X_nom) @ self.model.C.T)))
+
+    def _terminal_report(self, x_N: FloatArray, x_hat_N: FloatArray, x_bar: FloatArray,
+                         alpha: float, slack: float, resolves: int) -> TerminalReport:
+        from terminal_sets import p_norm
+
+        dist = float(p_norm(x_N - x_bar, self.P_terminal))
+        nominal = float(p_norm(x_hat_N - x_bar, self.P_terminal))
+        if self.terminal == "none":
+            ok = True
+        elif self.layout.terminal_rows == "cuts":
+            ok = dist <= alpha * (1.0 + self.options.cut_tolerance)
+        else:
+            ok = dist <= alpha * (1.0 + 1e-3) + 1e-6
+        cuts = len(self.memory.cuts) if self.layout.terminal_rows == "cuts" else 0
+        return TerminalReport(mode=self.terminal, alpha=alpha, distance=dist,
+                              nominal_distance=nominal, hard_satisfied=ok,
+                              miss=max(0.0, dist - alpha), slack=slack, cuts=cuts,
+                              resolves=resolves)
+
+
+def _options_from_mapping(values: Mapping[str, Any]) -> MPCOptions:
+    known = set(MPCOptions.__dataclass_fields__)
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise bad_value("options", unknown[0], f"one of {', '.join(sorted(known))}")
+    return MPCOptions(**dict(values))
+
+
+def _positive(name: str, value: Any) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise bad_value(name, value, "a positive number") from None
+    if not (np.isfinite(v) and v > 0):
+        raise bad_value(name, value, "a positive finite number")
+    return v
+
+
+def _vector(name: str, value: ArrayLike, size: int) -> FloatArray:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != (size,):
+        raise DimensionError(f"{name}: got shape {arr.shape}, expected ({size},)")
+    if not np.all(np.isfinite(arr)):
+        raise bad_value(name, arr.tolist(), "finite values")
+    return arr
+
+
+def _matrix(name: str, value: ArrayLike, shape: Sequence[int]) -> FloatArray:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != tuple(shape):
+        raise DimensionError(f"{name}: got shape {arr.shape}, expected {tuple(shape)}")
+    if not np.all(np.isfinite(arr)):
+        raise ConfigError(f"{name}: expected finite entries")
+    return arr

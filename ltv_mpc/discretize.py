@@ -1,0 +1,205 @@
+"""RK4 discretization, its exact sensitivities, and nonlinear rollouts.
+
+The discrete map is one classical Runge-Kutta step of length ``h`` under zero-order-hold input,
+
+.. math::
+
+    F(x, u) = x + \\tfrac{h}{6}(k_1 + 2 k_2 + 2 k_3 + k_4),
+
+and its sensitivities ``dF/dx``, ``dF/du`` are the exact Jacobians of that map (chain rule
+through the four stages), not a discretization of the continuous Jacobians. The kernels are
+compiled with numba (the model's own equations, see :mod:`ltv_mpc.models.base`), batched over the
+horizon, and are pure functions of their arguments.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+from ltv_mpc.errors import DimensionError
+from ltv_mpc.models.base import FloatArray, Model
+
+
+@njit(cache=False)
+def _rk4_step(rhs: Any, x: Any, u: Any, p: Any, h: float, out: Any) -> None:
+    nx = x.shape[0]
+    k1 = np.empty(nx)
+    k2 = np.empty(nx)
+    k3 = np.empty(nx)
+    k4 = np.empty(nx)
+    rhs(x, u, p, k1)
+    rhs(x + 0.5 * h * k1, u, p, k2)
+    rhs(x + 0.5 * h * k2, u, p, k3)
+    rhs(x + h * k3, u, p, k4)
+    for i in range(nx):
+        out[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+
+
+@njit(cache=False)
+def _rollout(rhs: Any, x0: Any, U: Any, p: Any, h: float, X: Any) -> None:
+    X[0, :] = x0
+    for k in range(U.shape[0]):
+        _rk4_step(rhs, X[k], U[k], p, h, X[k + 1])
+
+
+@njit(cache=False)
+def _stage_sens(jac: Any, xs: Any, u: Any, p: Any, c: float, dprev_x: Any, dprev_u: Any,
+                dk_x: Any, dk_u: Any, Jx: Any, Ju: Any) -> None:
+    """dk/dx = Jx (I + c dprev_x), dk/du = Jx c dprev_u + Ju, Jacobians at (xs, u)."""
+    nx = xs.shape[0]
+    nu = u.shape[0]
+    Jx[:, :] = 0.0
+    Ju[:, :] = 0.0
+    jac(xs, u, p, Jx, Ju)
+    for i in range(nx):
+        for j in range(nx):
+            acc = Jx[i, j]
+            for m in range(nx):
+                acc += Jx[i, m] * c * dprev_x[m, j]
+            dk_x[i, j] = acc
+        for j in range(nu):
+            acc = Ju[i, j]
+            for m in range(nx):
+                acc += Jx[i, m] * c * dprev_u[m, j]
+            dk_u[i, j] = acc
+
+
+@njit(cache=False)
+def _linearize(rhs: Any, jac: Any, X: Any, U: Any, p: Any, h: float,
+               Ad: Any, Bd: Any, F: Any) -> None:
+    N = U.shape[0]
+    nx = X.shape[1]
+    nu = U.shape[1]
+    k1 = np.empty(nx)
+    k2 = np.empty(nx)
+    k3 = np.empty(nx)
+    k4 = np.empty(nx)
+    Jx = np.empty((nx, nx))
+    Ju = np.empty((nx, nu))
+    d1x = np.empty((nx, nx))
+    d1u = np.empty((nx, nu))
+    d2x = np.empty((nx, nx))
+    d2u = np.empty((nx, nu))
+    d3x = np.empty((nx, nx))
+    d3u = np.empty((nx, nu))
+    d4x = np.empty((nx, nx))
+    d4u = np.empty((nx, nu))
+    zx = np.zeros((nx, nx))
+    zu = np.zeros((nx, nu))
+    for k in range(N):
+        x = X[k]
+        u = U[k]
+        rhs(x, u, p, k1)
+        _stage_sens(jac, x, u, p, 0.0, zx, zu, d1x, d1u, Jx, Ju)
+        x2 = x + 0.5 * h * k1
+        rhs(x2, u, p, k2)
+        _stage_sens(jac, x2, u, p, 0.5 * h, d1x, d1u, d2x, d2u, Jx, Ju)
+        x3 = x + 0.5 * h * k2
+        rhs(x3, u, p, k3)
+        _stage_sens(jac, x3, u, p, 0.5 * h, d2x, d2u, d3x, d3u, Jx, Ju)
+        x4 = x + h * k3
+        rhs(x4, u, p, k4)
+        _stage_sens(jac, x4, u, p, h, d3x, d3u, d4x, d4u, Jx, Ju)
+        w = h / 6.0
+        for i in range(nx):
+            F[k, i] = x[i] + w * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+            for j in range(nx):
+                Ad[k, i, j] = w * (d1x[i, j] + 2.0 * d2x[i, j] + 2.0 * d3x[i, j] + d4x[i, j])
+            Ad[k, i, i] += 1.0
+            for j in range(nu):
+                Bd[k, i, j] = w * (d1u[i, j] + 2.0 * d2u[i, j] + 2.0 * d3u[i, j] + d4u[i, j])
+
+
+def _check(model: Model, name: str, a: FloatArray, width: int) -> FloatArray:
+    arr = np.ascontiguousarray(a, dtype=float)
+    if arr.ndim != 2 or arr.shape[1] != width:
+        raise DimensionError(f"{name}: got shape {arr.shape}, expected (N, {width})")
+    return arr
+
+
+def rk4_step(model: Model, x: FloatArray, u: FloatArray, h: float) -> FloatArray:
+    """One RK4 step of ``model`` of length ``h`` seconds from ``x`` under constant ``u``.
+
+    Returns
+    -------
+    ndarray
+        The state after ``h`` seconds, shape (nx,).
+    """
+    X = rollout(model, x, np.atleast_2d(u), h)
+    return X[1]
+
+
+def rollout(model: Model, x0: FloatArray, U: FloatArray, h: float,
+            out: FloatArray | None = None) -> FloatArray:
+    """Roll the nonlinear discrete model out from ``x0`` under the inputs ``U``.
+
+    Parameters
+    ----------
+    model
+        The vehicle model.
+    x0
+        Initial state, shape (nx,).
+    U
+        Inputs, shape (N, nu), held constant over each step.
+    h
+        Step length, in seconds.
+    out
+        Optional preallocated result, shape (N + 1, nx).
+
+    Returns
+    -------
+    ndarray
+        States ``x_0 .. x_N``, shape (N + 1, nx).
+    """
+    U = _check(model, "U", U, model.nu)
+    x0 = np.ascontiguousarray(x0, dtype=float)
+    if x0.shape != (model.nx,):
+        raise DimensionError(f"x0: got shape {x0.shape}, expected ({model.nx},)")
+    X = np.empty((U.shape[0] + 1, model.nx)) if out is None else out
+    _rollout(type(model).rhs_compiled, x0, U, model.parameter_vector(), float(h), X)
+    return X
+
+
+def linearize(model: Model, X: FloatArray, U: FloatArray, h: float,
+              out: tuple[FloatArray, FloatArray, FloatArray] | None = None,
+              ) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Exact RK4 sensitivities along a trajectory, giving ``x+ = A_k x + B_k u + c_k``.
+
+    Parameters
+    ----------
+    model
+        The vehicle model.
+    X
+        Linearization states, shape (N + 1, nx) or (N, nx); only the first N are used.
+    U
+        Linearization inputs, shape (N, nu).
+    h
+        Step length, in seconds.
+    out
+        Optional preallocated ``(A, B, F)`` of shapes (N, nx, nx), (N, nx, nu), (N, nx).
+
+    Returns
+    -------
+    A : ndarray
+        ``dF/dx`` at each stage, shape (N, nx, nx).
+    B : ndarray
+        ``dF/du`` at each stage, shape (N, nx, nu).
+    F : ndarray
+        The RK4 map ``F(X_k, U_k)``, shape (N, nx); the affine term is
+        ``c_k = F_k - A_k X_k - B_k U_k``.
+    """
+    U = _check(model, "U", U, model.nu)
+    X = _check(model, "X", X, model.nx)
+    N = U.shape[0]
+    if X.shape[0] < N:
+        raise DimensionError(f"X: got {X.shape[0]} states, expected at least {N}")
+    if out is None:
+        out = (np.empty((N, model.nx, model.nx)), np.empty((N, model.nx, model.nu)),
+               np.empty((N, model.nx)))
+    cls = type(model)
+    _linearize(cls.rhs_compiled, cls.jac_compiled, X, U, model.parameter_vector(), float(h),
+               *out)
+    return out

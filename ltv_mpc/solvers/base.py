@@ -1,0 +1,176 @@
+"""The small interface every QP backend implements, its status enum and the registry.
+
+Life cycle of a backend (one per agent, for the whole run)::
+
+    backend = make_backend("osqp", settings)
+    backend.setup(problem)          # once: the pattern is fixed from here on
+    backend.update(problem)         # every step: values only
+    backend.warm_start(x, y)        # optional
+    result = backend.solve()        # never raises on a failed solve: see result.status
+"""
+
+from __future__ import annotations
+
+import enum
+import importlib.util
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from ltv_mpc.errors import SolverNotFound
+from ltv_mpc.models.base import FloatArray
+from ltv_mpc.qp.assemble import QPProblem
+
+
+class SolveStatus(enum.Enum):
+    """Outcome of one QP solve, the same for every backend."""
+
+    SOLVED = "solved"
+    SOLVED_INACCURATE = "solved_inaccurate"
+    MAX_ITERATIONS = "max_iterations"
+    PRIMAL_INFEASIBLE = "primal_infeasible"
+    DUAL_INFEASIBLE = "dual_infeasible"
+    NUMERICAL_ERROR = "numerical_error"
+    NON_FINITE = "non_finite"
+    FAILED = "failed"
+
+    @property
+    def usable(self) -> bool:
+        """Whether the primal solution may be applied (solved, possibly to lower accuracy)."""
+        return self in (SolveStatus.SOLVED, SolveStatus.SOLVED_INACCURATE)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SolveResult:
+    """What a backend returns.
+
+    Parameters
+    ----------
+    status
+        Mapped status.
+    x
+        Primal solution, shape (n,), or ``None`` when there is none.
+    y
+        Dual solution of the rows of ``A`` (OSQP sign convention), shape (m,), or ``None``.
+    iterations
+        Solver iterations (``-1`` when the backend does not report them).
+    solve_ms
+        Wall time of the solve call, in milliseconds.
+    raw_status
+        The backend's own status text.
+    """
+
+    status: SolveStatus
+    x: FloatArray | None
+    y: FloatArray | None
+    iterations: int
+    solve_ms: float
+    raw_status: str
+
+
+def checked(status: SolveStatus, x: FloatArray | None) -> SolveStatus:
+    """Downgrade a usable status to ``NON_FINITE`` when the solution has NaN or inf."""
+    if status.usable and (x is None or not np.all(np.isfinite(x))):
+        return SolveStatus.NON_FINITE
+    return status
+
+
+class Backend(Protocol):
+    """Protocol of a QP backend."""
+
+    name: str
+    conic: bool
+    warm_startable: bool
+
+    def setup(self, problem: QPProblem) -> None: ...
+
+    def update(self, problem: QPProblem) -> None: ...
+
+    def warm_start(self, x: FloatArray, y: FloatArray | None) -> None: ...
+
+    def solve(self) -> SolveResult: ...
+
+
+@dataclass(frozen=True)
+class BackendInfo:
+    """Registry entry: how to build a backend and which extra installs it."""
+
+    name: str
+    factory: Callable[[str, Mapping[str, Any]], Backend]
+    module: str
+    extra: str
+    conic: bool
+
+
+_REGISTRY: dict[str, BackendInfo] = {}
+
+#: qpsolvers backends we support and test, with the PyPI module that provides each.
+QPSOLVERS_BACKENDS: dict[str, str] = {
+    "piqp": "piqp",
+    "daqp": "daqp",
+    "proxqp": "proxsuite",
+    "highs": "highspy",
+    "quadprog": "quadprog",
+    "scs": "scs",
+    "ecos": "ecos",
+    "cvxopt": "cvxopt",
+    "qpalm": "qpalm",
+    "gurobi": "gurobipy",
+    "mosek": "mosek",
+    "cplex": "cplex",
+    "hpipm": "hpipm_python",
+    "qpoases": "qpoases",
+    "kvxopt": "kvxopt",
+    "clarabel_qp": "clarabel",
+    "osqp_qpsolvers": "osqp",
+}
+
+
+def register(info: BackendInfo) -> None:
+    """Add a backend to the registry (used by the backend modules)."""
+    _REGISTRY[info.name] = info
+
+
+def _ensure_registered() -> None:
+    if _REGISTRY:
+        return
+    from ltv_mpc.solvers import clarabel_, osqp_, qpsolvers_
+
+    osqp_.register_backend()
+    clarabel_.register_backend()
+    qpsolvers_.register_backends()
+
+
+def known_backends() -> tuple[str, ...]:
+    """Every backend name ltv-mpc knows, installed or not."""
+    _ensure_registered()
+    return tuple(_REGISTRY)
+
+
+def available_backends() -> tuple[str, ...]:
+    """Backend names whose package is importable on this machine."""
+    _ensure_registered()
+    return tuple(name for name, info in _REGISTRY.items()
+                 if importlib.util.find_spec(info.module) is not None)
+
+
+def backend_info(name: str) -> BackendInfo:
+    """Look a backend up, raising :class:`SolverNotFound` when unknown or not installed."""
+    _ensure_registered()
+    info = _REGISTRY.get(name)
+    if info is None:
+        raise SolverNotFound(
+            f"solver: got {name!r}, expected one of {', '.join(sorted(_REGISTRY))}")
+    if importlib.util.find_spec(info.module) is None:
+        raise SolverNotFound(
+            f"solver {name!r} needs the Python package {info.module!r}: "
+            f"pip install 'ltv-mpc[{info.extra}]'")
+    return info
+
+
+def make_backend(name: str, settings: Mapping[str, Any] | None = None) -> Backend:
+    """Build the backend ``name`` with solver-specific ``settings``."""
+    info = backend_info(name)
+    return info.factory(name, dict(settings or {}))

@@ -1,0 +1,180 @@
+"""Native Clarabel backend with exact second-order cones.
+
+Clarabel solves ``min 1/2 z'Pz + q'z  s.t.  A_c z + s = b, s in K``. We build ``A_c`` once from
+the shared layout: equality rows (zero cone), the finite sides of the box rows (non-negative
+cone), then one second-order cone per norm constraint and stage and the terminal ellipsoid
+``(alpha + s, L^T (x_N - x_bar))``. Each step gathers the new values into ``A_c.data`` and ``b``
+through precomputed maps and calls ``update``; the KKT pattern is reused.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from ltv_mpc.models.base import FloatArray
+from ltv_mpc.qp.assemble import QPProblem
+from ltv_mpc.solvers.base import BackendInfo, SolveResult, SolveStatus, checked, register
+
+DEFAULT_SETTINGS: dict[str, Any] = {
+    "verbose": False,
+    "presolve_enable": False,
+    "input_sparse_dropzeros": False,
+    "tol_gap_abs": 1e-7,
+    "tol_gap_rel": 1e-7,
+    "tol_feas": 1e-7,
+    "max_iter": 100,
+}
+
+
+class ClarabelBackend:
+    """Clarabel with the norm and terminal constraints as exact cones."""
+
+    conic = True
+    warm_startable = False
+
+    def __init__(self, name: str, settings: Mapping[str, Any]) -> None:
+        import clarabel
+
+        self._clarabel = clarabel
+        self.name = name
+        self.settings = {**DEFAULT_SETTINGS, **settings}
+        self._solver: Any = None
+
+    # -- building the conic form -------------------------------------------------------------
+    def setup(self, problem: QPProblem) -> None:
+        """Build the conic matrix and its maps from the layout and create the solver."""
+        lay = problem.layout
+        A = lay.A
+        ids = sp.csc_matrix((np.arange(1, A.nnz + 1, dtype=float), A.indices, A.indptr),
+                            shape=A.shape).tocsr()
+        eq = np.concatenate([lay.rows_init, lay.rows_dyn.ravel()])
+        ineq = np.setdiff1d(np.arange(lay.m), eq)
+        up = ineq[np.isfinite(problem.u[ineq])]
+        lo = ineq[np.isfinite(problem.l[ineq])]
+        self._rows = (eq, up, lo)
+        linear = sp.vstack([ids[eq], ids[up], -ids[lo]]).tocsc()
+        cone_rows, cones = self._cone_rows(problem)
+        self._n_linear = linear.shape[0]
+        Ac = sp.vstack([linear, cone_rows]).tocsc()
+        code = Ac.data.copy()
+        self._sign = np.sign(code)
+        self._lin_pos = np.flatnonzero(np.abs(code) >= 1.0)
+        self._src = (np.abs(code[self._lin_pos]) - 1).astype(np.int64)
+        self._sign = self._sign[self._lin_pos]
+        self._term_pos = np.flatnonzero(code == -0.5)
+        self._norm_pos = np.flatnonzero(code == -0.25)
+        self._Ac = Ac
+        self._b = np.zeros(Ac.shape[0])
+        self._cones = [self._clarabel.ZeroConeT(eq.size),
+                       self._clarabel.NonnegativeConeT(up.size + lo.size), *cones]
+        self._fill(problem)
+        settings = self._clarabel.DefaultSettings()
+        for key, value in self.settings.items():
+            setattr(settings, key, value)
+        self._solver = self._clarabel.DefaultSolver(lay.P, problem.q, Ac, self._b, self._cones,
+                                                    settings)
+        problem.P_changed = problem.A_changed = False
+
+    def _cone_rows(self, problem: QPProblem) -> tuple[sp.csc_matrix, list[Any]]:
+        """Rows of the cones; placeholder codes -0.25 (norm: -1) and -0.5 (terminal: -L^T)."""
+        lay = problem.layout
+        rows: list[int] = []
+        cols: list[int] = []
+        vals: list[float] = []
+        cones: list[Any] = []
+        r = 0
+        for block in lay.soc_blocks:
+            d = block.cols.size
+            if block.kind == "norm":
+                for i, c in enumerate(block.cols):
+                    rows.append(r + 1 + i)
+                    cols.append(int(c))
+                    vals.append(-0.25)
+            else:
+                rows.append(r)
+                cols.append(lay.s_col)
+                vals.append(-0.25)
+                for i in range(d):
+                    for c in block.cols:
+                        rows.append(r + 1 + i)
+                        cols.append(int(c))
+                        vals.append(-0.5)
+            cones.append(self._clarabel.SecondOrderConeT(d + 1))
+            r += d + 1
+        mat = sp.csc_matrix((vals, (rows, cols)), shape=(r, lay.n))
+        return mat, cones
+
+    def _fill(self, problem: QPProblem) -> None:
+        """Gather the current values into ``A_c.data`` and ``b``."""
+        lay = problem.layout
+        data = self._Ac.data
+        data[self._lin_pos] = self._sign * lay.A.data[self._src]
+        data[self._norm_pos] = -1.0
+        eq, up, lo = self._rows
+        b = self._b
+        b[: eq.size] = problem.u[eq]
+        b[eq.size: eq.size + up.size] = problem.u[up]
+        b[eq.size + up.size: self._n_linear] = -problem.l[lo]
+        r = self._n_linear
+        cone = problem.terminal_cone
+        for block in lay.soc_blocks:
+            d = block.cols.size
+            if block.kind == "norm":
+                b[r] = block.bound
+                b[r + 1: r + 1 + d] = 0.0
+            else:
+                assert cone is not None, "conic terminal rows need problem.terminal_cone"
+                data[self._term_pos] = -cone.L.ravel()  # CSC order of -L^T
+                b[r] = cone.alpha
+                b[r + 1: r + 1 + d] = -cone.L.T @ cone.x_bar
+            r += d + 1
+
+    def update(self, problem: QPProblem) -> None:
+        """Send the new values to Clarabel (pattern unchanged)."""
+        self._fill(problem)
+        kwargs: dict[str, FloatArray] = {"q": problem.q, "b": self._b, "A": self._Ac.data}
+        if problem.P_changed:
+            kwargs["P"] = problem.layout.P.data
+        self._solver.update(**kwargs)
+        problem.P_changed = problem.A_changed = False
+
+    def warm_start(self, x: FloatArray, y: FloatArray | None) -> None:
+        """Clarabel is an interior-point method: no warm start."""
+
+    def solve(self) -> SolveResult:
+        """Solve; never raises on a failed solve."""
+        start = time.perf_counter()
+        try:
+            sol = self._solver.solve()
+        except Exception as exc:  # noqa: BLE001 - any solver fault becomes a status
+            return SolveResult(status=SolveStatus.FAILED, x=None, y=None, iterations=-1,
+                               solve_ms=1e3 * (time.perf_counter() - start),
+                               raw_status=f"exception: {exc}")
+        elapsed = 1e3 * (time.perf_counter() - start)
+        raw = str(sol.status)
+        status = {
+            "Solved": SolveStatus.SOLVED,
+            "AlmostSolved": SolveStatus.SOLVED_INACCURATE,
+            "PrimalInfeasible": SolveStatus.PRIMAL_INFEASIBLE,
+            "AlmostPrimalInfeasible": SolveStatus.PRIMAL_INFEASIBLE,
+            "DualInfeasible": SolveStatus.DUAL_INFEASIBLE,
+            "AlmostDualInfeasible": SolveStatus.DUAL_INFEASIBLE,
+            "MaxIterations": SolveStatus.MAX_ITERATIONS,
+            "MaxTime": SolveStatus.MAX_ITERATIONS,
+            "NumericalError": SolveStatus.NUMERICAL_ERROR,
+            "InsufficientProgress": SolveStatus.SOLVED_INACCURATE,
+        }.get(raw, SolveStatus.FAILED)
+        x = np.array(sol.x)
+        return SolveResult(status=checked(status, x), x=x, y=None,
+                           iterations=int(sol.iterations), solve_ms=elapsed, raw_status=raw)
+
+
+def register_backend() -> None:
+    """Register ``clarabel``."""
+    register(BackendInfo(name="clarabel", factory=ClarabelBackend, module="clarabel",
+                         extra="clarabel", conic=True))

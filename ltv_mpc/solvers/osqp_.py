@@ -1,0 +1,134 @@
+"""Native OSQP backend: set up once, ``update`` values, warm start, solve."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import osqp
+
+from ltv_mpc.errors import ConfigError
+from ltv_mpc.models.base import FloatArray
+from ltv_mpc.qp.assemble import QPProblem
+from ltv_mpc.solvers.base import BackendInfo, SolveResult, SolveStatus, checked, register
+
+#: Settings tuned on the closed loop of the paper's nominal case (see README, "OSQP settings").
+DEFAULT_SETTINGS: dict[str, Any] = {
+    "eps_abs": 1e-4,
+    "eps_rel": 1e-4,
+    "eps_prim_inf": 1e-5,
+    "eps_dual_inf": 1e-5,
+    "max_iter": 4000,
+    "polishing": False,
+    "adaptive_rho": True,
+    "adaptive_rho_interval": 25,
+    "check_termination": 5,
+    "scaling": 10,
+    "warm_starting": True,
+    "verbose": False,
+}
+
+_STATUS = {
+    "solved": SolveStatus.SOLVED,
+    "solved inaccurate": SolveStatus.SOLVED_INACCURATE,
+    "maximum iterations reached": SolveStatus.MAX_ITERATIONS,
+    "primal infeasible": SolveStatus.PRIMAL_INFEASIBLE,
+    "primal infeasible inaccurate": SolveStatus.PRIMAL_INFEASIBLE,
+    "dual infeasible": SolveStatus.DUAL_INFEASIBLE,
+    "dual infeasible inaccurate": SolveStatus.DUAL_INFEASIBLE,
+    "problem non convex": SolveStatus.NUMERICAL_ERROR,
+    "run time limit reached": SolveStatus.MAX_ITERATIONS,
+    "interrupted": SolveStatus.FAILED,
+    "unsolved": SolveStatus.FAILED,
+}
+
+
+class OsqpBackend:
+    """OSQP through its native Python API, one persistent workspace per agent.
+
+    Parameters
+    ----------
+    settings
+        OSQP settings overriding :data:`DEFAULT_SETTINGS`.
+    fresh_every_step
+        If true, a new workspace is set up at every solve (the naive path used as the in-run
+        reference of the benchmark); otherwise set up once and updated.
+    """
+
+    conic = False
+    warm_startable = True
+
+    def __init__(self, name: str, settings: Mapping[str, Any], *,
+                 fresh_every_step: bool = False) -> None:
+        self.name = name
+        self.settings = {**DEFAULT_SETTINGS, **settings}
+        self.fresh_every_step = fresh_every_step
+        self._solver: osqp.OSQP | None = None
+        self._problem: QPProblem | None = None
+
+    def setup(self, problem: QPProblem) -> None:
+        """Create the workspace from the current values of ``problem``."""
+        self._problem = problem
+        self._solver = self._new_solver(problem)
+        problem.P_changed = problem.A_changed = False
+
+    def _new_solver(self, problem: QPProblem) -> osqp.OSQP:
+        solver = osqp.OSQP()
+        try:
+            solver.setup(P=problem.layout.P, q=problem.q, A=problem.layout.A, l=problem.l,
+                         u=problem.u, **self.settings)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"solver_settings: OSQP rejected them ({exc})") from exc
+        return solver
+
+    def update(self, problem: QPProblem) -> None:
+        """Write the new values into the workspace (the pattern is fixed)."""
+        if self.fresh_every_step:
+            self._solver = self._new_solver(problem)
+            problem.P_changed = problem.A_changed = False
+            return
+        assert self._solver is not None, "setup() must be called before update()"
+        kwargs: dict[str, FloatArray] = {"q": problem.q, "l": problem.l, "u": problem.u}
+        if problem.P_changed:
+            kwargs["Px"] = problem.layout.P.data
+        if problem.A_changed:
+            kwargs["Ax"] = problem.layout.A.data
+        self._solver.update(**kwargs)
+        problem.P_changed = problem.A_changed = False
+
+    def warm_start(self, x: FloatArray, y: FloatArray | None) -> None:
+        """Start the next solve from ``(x, y)``."""
+        if self._solver is not None:
+            if y is None:
+                self._solver.warm_start(x=x)
+            else:
+                self._solver.warm_start(x=x, y=y)
+
+    def solve(self) -> SolveResult:
+        """Solve; never raises on a failed solve."""
+        assert self._solver is not None, "setup() must be called before solve()"
+        start = time.perf_counter()
+        try:
+            res = self._solver.solve(raise_error=False)
+        except Exception as exc:  # noqa: BLE001 - any solver fault becomes a status
+            return SolveResult(status=SolveStatus.FAILED, x=None, y=None, iterations=-1,
+                               solve_ms=1e3 * (time.perf_counter() - start),
+                               raw_status=f"exception: {exc}")
+        elapsed = 1e3 * (time.perf_counter() - start)
+        raw = str(res.info.status)
+        status = _STATUS.get(raw.lower(), SolveStatus.FAILED)
+        x = None if res.x is None else np.array(res.x)
+        y = None if res.y is None else np.array(res.y)
+        return SolveResult(status=checked(status, x), x=x, y=y, iterations=int(res.info.iter),
+                           solve_ms=elapsed, raw_status=raw)
+
+
+def register_backend() -> None:
+    """Register ``osqp`` and the benchmark's ``osqp_fresh`` (new workspace every step)."""
+    register(BackendInfo(name="osqp", factory=lambda n, s: OsqpBackend(n, s), module="osqp",
+                         extra="osqp", conic=False))
+    register(BackendInfo(name="osqp_fresh",
+                         factory=lambda n, s: OsqpBackend(n, s, fresh_every_step=True),
+                         module="osqp", extra="osqp", conic=False))

@@ -1,0 +1,138 @@
+"""Any solver qpsolvers knows, on the linear (polytopic) form of the QP.
+
+qpsolvers takes ``min 1/2 z'Pz + q'z  s.t.  G z <= h, A z = b, lb <= z <= ub`` and keeps no
+workspace between calls, so this path rebuilds its inputs every step (about a millisecond of
+overhead): it is the one-flag swap for comparing solvers, not the fast path (``osqp``).
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from ltv_mpc.models.base import FloatArray
+from ltv_mpc.qp.assemble import QPProblem
+from ltv_mpc.solvers.base import (
+    QPSOLVERS_BACKENDS,
+    BackendInfo,
+    SolveResult,
+    SolveStatus,
+    checked,
+    register,
+)
+
+#: Solvers that need dense matrices in qpsolvers.
+_DENSE = {"quadprog", "daqp", "qpoases", "cvxopt", "kvxopt", "hpipm"}
+
+#: The qpsolvers name of our backend names (they differ only where ours would clash).
+_QPSOLVERS_NAME = {"clarabel_qp": "clarabel", "osqp_qpsolvers": "osqp"}
+
+
+class QpsolversBackend:
+    """A qpsolvers solver behind the common interface."""
+
+    conic = False
+    warm_startable = True
+
+    def __init__(self, name: str, settings: Mapping[str, Any]) -> None:
+        self.name = name
+        self.solver_name = _QPSOLVERS_NAME.get(name, name)
+        self.settings = dict(settings)
+        self._problem: QPProblem | None = None
+        self._initvals: FloatArray | None = None
+
+    def setup(self, problem: QPProblem) -> None:
+        """Record the structure: which rows are equalities, bounds on one variable, or general."""
+        lay = problem.layout
+        self._problem = problem
+        self._eq = np.concatenate([lay.rows_init, lay.rows_dyn.ravel()])
+        box_rows = np.concatenate([lay.rows_xbox.ravel(), lay.rows_ubox.ravel(),
+                                   [lay.row_slack]]).astype(np.int64)
+        box_cols = np.concatenate([lay.x_cols[1:, lay.xbox_index].ravel(), lay.u_cols.ravel(),
+                                   [lay.s_col]]).astype(np.int64)
+        self._box = (box_rows, box_cols)
+        self._general = np.concatenate([lay.rows_norm.ravel(), lay.rows_term]).astype(np.int64)
+        self._refresh_P(problem)
+        problem.P_changed = problem.A_changed = False
+
+    def _refresh_P(self, problem: QPProblem) -> None:
+        P = problem.layout.P
+        full = (P + sp.triu(P, k=1).T).tocsc()
+        self._P = full.toarray() if self.solver_name in _DENSE else full
+
+    def update(self, problem: QPProblem) -> None:
+        """Nothing to send: the matrices are read at solve time."""
+        if problem.P_changed:
+            self._refresh_P(problem)
+        problem.P_changed = problem.A_changed = False
+
+    def warm_start(self, x: FloatArray, y: FloatArray | None) -> None:
+        """Primal initial guess for solvers that take one."""
+        self._initvals = x
+
+    def _matrices(self) -> dict[str, Any]:
+        prob = self._problem
+        assert prob is not None, "setup() must be called before solve()"
+        A = prob.layout.A.tocsr()
+        dense = self.solver_name in _DENSE
+        lb = np.full(prob.layout.n, -np.inf)
+        ub = np.full(prob.layout.n, np.inf)
+        rows, cols = self._box
+        lb[cols] = prob.l[rows]
+        ub[cols] = prob.u[rows]
+        g = self._general
+        up = g[np.isfinite(prob.u[g])]
+        lo = g[np.isfinite(prob.l[g])]
+        G = sp.vstack([A[up], -A[lo]]).tocsc()
+        h = np.concatenate([prob.u[up], -prob.l[lo]])
+        Aeq = A[self._eq].tocsc()
+        return {"P": self._P, "q": prob.q, "G": G.toarray() if dense else G, "h": h,
+                "A": Aeq.toarray() if dense else Aeq, "b": prob.u[self._eq], "lb": lb, "ub": ub}
+
+    def solve(self) -> SolveResult:
+        """Solve through ``qpsolvers.solve_problem``; never raises on a failed solve."""
+        import qpsolvers
+
+        start = time.perf_counter()
+        try:
+            problem = qpsolvers.Problem(**self._matrices())
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                sol = qpsolvers.solve_problem(problem, solver=self.solver_name,
+                                              initvals=self._initvals, **self.settings)
+        except Exception as exc:  # noqa: BLE001 - any solver fault becomes a status
+            return SolveResult(status=SolveStatus.FAILED, x=None, y=None, iterations=-1,
+                               solve_ms=1e3 * (time.perf_counter() - start),
+                               raw_status=f"exception: {type(exc).__name__}: {exc}")
+        elapsed = 1e3 * (time.perf_counter() - start)
+        x = None if sol.x is None else np.asarray(sol.x, dtype=float)
+        status = SolveStatus.SOLVED if sol.found else SolveStatus.FAILED
+        iterations = _iterations(sol.extras)
+        return SolveResult(status=checked(status, x), x=x, y=None, iterations=iterations,
+                           solve_ms=elapsed, raw_status="found" if sol.found else "not found")
+
+
+def _iterations(extras: Mapping[str, Any]) -> int:
+    """Best-effort iteration count from a solver's extras."""
+    for key in ("iter", "iterations", "iter_count", "num_iter", "nit"):
+        value = extras.get(key) if isinstance(extras, Mapping) else None
+        if isinstance(value, int | np.integer):
+            return int(value)
+    info = extras.get("info") if isinstance(extras, Mapping) else None
+    for attr in ("iter", "iterations", "num_iter"):
+        if info is not None and hasattr(info, attr):
+            return int(getattr(info, attr))
+    return -1
+
+
+def register_backends() -> None:
+    """Register every qpsolvers backend we support, each behind its own extra."""
+    for name, module in QPSOLVERS_BACKENDS.items():
+        register(BackendInfo(name=name, factory=QpsolversBackend, module=module,
+                             extra=f"{name}" if name not in _QPSOLVERS_NAME else "solvers",
+                             conic=False))
