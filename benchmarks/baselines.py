@@ -42,9 +42,14 @@ from ltv_mpc.models.base import FloatArray, Model
 
 BASELINE_EXTRA_HINT = "pip install 'ltv-mpc[baseline]'"
 
-#: IPOPT options of the warm-started solver (the cold solver uses IPOPT's defaults).
+#: IPOPT options of the warm-started solver (the cold solver uses IPOPT's defaults). Measured on
+#: the quadcopter at N = 30 (30-step closed loop from 5 m up): with the fixed (monotone) barrier
+#: strategy, mu_init 1e-3 / 1e-4 / 1e-5 take a median of 12 / 9 / 6 iterations per step; the
+#: adaptive strategy takes 3 with mu_init 1e-4 or 1e-5. Single shooting was 3x slower per step
+#: (dense Hessian, about 11 ms per iteration against 1-2 ms).
 WARM_START_OPTIONS: dict[str, Any] = {
     "warm_start_init_point": "yes",
+    "mu_strategy": "adaptive",
     "mu_init": 1e-4,
     "warm_start_bound_push": 1e-6,
     "warm_start_slack_bound_push": 1e-6,

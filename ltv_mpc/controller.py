@@ -30,7 +30,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -112,7 +112,10 @@ class Plan:
     sqp_iterations
         Linearizations in this step.
     timing
-        Milliseconds: ``linearize``, ``assemble``, ``solve``, ``predict`` and ``total``.
+        Milliseconds: ``linearize`` (reference rollout and RK4 sensitivities), ``assemble``
+        (writing the QP's values in place), ``solve`` (the backend's update, which for OSQP
+        re-scales and refactors its KKT matrix, plus the solves), ``predict`` (nonlinear rollout
+        of the plan) and ``total`` (the whole call).
     prediction_gap
         ``max_k ||C (x_k - x_hat_k)||``, in metres: how far the QP's linear prediction is from
         the nonlinear rollout of the same inputs.
@@ -181,7 +184,14 @@ class MPCOptions:
         Accepted relative violation of the ellipsoid by a cut-plane solution
         (``distance <= alpha (1 + cut_tolerance) + s``).
     max_cut_resolves
-        Extra warm-started solves per QP for cuts.
+        Extra warm-started solves per QP for cuts at a real-time step.
+    cold_start_cut_resolves
+        The same during the cold start (which must converge, so it may spend more).
+    cold_start_solver
+        Backend of the cold-start SQP. ``"auto"``: Clarabel (exact cones) when the terminal set
+        is the ellipsoid and the real-time backend is a pure QP solver, whose cutting planes
+        converge too slowly for a cold start far from the set; otherwise the backend itself.
+        The converged cold-start plan then seeds the real-time loop of the chosen backend.
     soft_terminal
         Whether the terminal constraint has the exact-penalty slack (recommended).
     slack_weight
@@ -199,9 +209,11 @@ class MPCOptions:
     gap_tolerance: float = 1e-3
     polytope_facets: int = 8
     terminal_facets: int = 8
-    n_cuts: int = 6
+    n_cuts: int = 12
     cut_tolerance: float = 0.01
     max_cut_resolves: int = 4
+    cold_start_cut_resolves: int = 20
+    cold_start_solver: str = "auto"
     soft_terminal: bool = True
     slack_weight: float = 1e3
     max_fallbacks: int = 5
@@ -221,8 +233,10 @@ class MPCOptions:
             value = getattr(self, name)
             if not (isinstance(value, int) and value >= 1):
                 raise bad_value(name, value, "an integer >= 1")
-        if not (isinstance(self.max_cut_resolves, int) and self.max_cut_resolves >= 0):
-            raise bad_value("max_cut_resolves", self.max_cut_resolves, "an integer >= 0")
+        for name in ("max_cut_resolves", "cold_start_cut_resolves"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and value >= 0):
+                raise bad_value(name, value, "an integer >= 0")
 
 
 def weight_matrix(name: str, value: ArrayLike, size: int) -> FloatArray:
@@ -344,6 +358,7 @@ class MPC:
         self.alpha_bar = float(self.ingredients.alpha_bar if alpha is None
                                else _positive("alpha", alpha))
         self._conic = info.conic
+        self._delegate: MPC | None = None
         self.memory = _Memory()
         self._build(make_backend(solver, solver_settings))
 
@@ -438,7 +453,14 @@ class MPC:
         alpha_k = self.alpha_bar if alpha is None else _positive("alpha", alpha)
         x_bar, u_bar = self.model.steady_state(theta_arr)
         cold = self.memory.inputs is None
-        U_ref = self._shifted_inputs(x_bar, u_bar)
+        seeded = None
+        if cold and self._cold_start_delegate() is not None:
+            seeded = self._cold_start_delegate().solve(x0, theta_arr, alpha=alpha_k)
+            if not seeded.fallback:
+                self.memory.inputs = seeded.inputs
+                self.memory.nominal_terminal = seeded.nominal_states[-1]
+                cold = False
+        U_ref = self._shifted_inputs(x_bar, u_bar) if seeded is None else seeded.inputs
         timing = {"linearize": 0.0, "assemble": 0.0, "solve": 0.0, "predict": 0.0}
         iterations = qp_solves = resolves = 0
         max_sqp = self.options.cold_start_iterations if cold else self.options.sqp_iterations
@@ -456,10 +478,13 @@ class MPC:
                 self._set_weights(self.problem, proximal)
             self._write_step(self.problem, x0, X_ref, U_ref, x_bar, u_bar, alpha_k, proximal,
                              Ad=Ad, Bd=Bd, F=F)
+            t2 = time.perf_counter()
             self.backend.update(self.problem)
             self._warm_start(X_ref, U_ref)
-            t2 = time.perf_counter()
-            result, n_iter, n_solves, n_resolves = self._solve_with_cuts(x_bar, alpha_k)
+            max_resolves = (self.options.cold_start_cut_resolves if cold
+                            else self.options.max_cut_resolves)
+            result, n_iter, n_solves, n_resolves = self._solve_with_cuts(x_bar, alpha_k,
+                                                                         max_resolves)
             t3 = time.perf_counter()
             timing["linearize"] += 1e3 * (t1 - t0)
             timing["assemble"] += 1e3 * (t2 - t1)
@@ -517,6 +542,25 @@ class MPC:
                     theta=theta_arr, x_bar=x_bar, u_bar=u_bar)
 
     # -- steps ---------------------------------------------------------------------------------
+    def _cold_start_delegate(self) -> MPC | None:
+        """The conic MPC that converges the cold start for a cutting-plane backend, if any."""
+        choice = self.options.cold_start_solver
+        if choice == "auto":
+            use = self.layout.terminal_rows == "cuts"
+            choice = "clarabel"
+        else:
+            use = choice != self.solver
+        if not use:
+            return None
+        if self._delegate is None:
+            self._delegate = MPC(self.model, horizon=self.horizon, dt=self.dt, Q=self.Q,
+                                 R=self.R, solver=choice, terminal=self.terminal,
+                                 terminal_weight=self.P_terminal, terminal_gain=self.K,
+                                 alpha=self.alpha_bar, ingredients=self.ingredients,
+                                 options=replace(self.options, cold_start_solver=choice))
+        self._delegate.reset()
+        return self._delegate
+
     def _shifted_inputs(self, x_bar: FloatArray, u_bar: FloatArray) -> FloatArray:
         """Previous inputs shifted by one step, the terminal feedback appended, clipped to U."""
         mem = self.memory
@@ -585,7 +629,7 @@ class MPC:
             offset[i] = alpha + g @ x_bar
         self.problem.set_terminal_rows(G, offset)
 
-    def _solve_with_cuts(self, x_bar: FloatArray, alpha: float,
+    def _solve_with_cuts(self, x_bar: FloatArray, alpha: float, max_resolves: int,
                          ) -> tuple[SolveResult, int, int, int]:
         result = self.backend.solve()
         iterations = max(result.iterations, 0)
@@ -596,7 +640,7 @@ class MPC:
         from terminal_sets import p_norm
 
         tol = self.options.cut_tolerance
-        while result.status.usable and resolves < self.options.max_cut_resolves:
+        while result.status.usable and resolves < max_resolves:
             assert result.x is not None
             d = result.x[self.layout.x_cols[-1]] - x_bar
             slack = max(float(result.x[-1]), 0.0)

@@ -19,6 +19,8 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from numpy.typing import NDArray
+
 from ltv_mpc.errors import DimensionError
 from ltv_mpc.models.base import FloatArray, Model
 
@@ -56,15 +58,19 @@ def _stage_sens(jac: Any, xs: Any, u: Any, p: Any, c: float, dprev_x: Any, dprev
     jac(xs, u, p, Jx, Ju)
     for i in range(nx):
         for j in range(nx):
-            acc = Jx[i, j]
-            for m in range(nx):
-                acc += Jx[i, m] * c * dprev_x[m, j]
-            dk_x[i, j] = acc
+            dk_x[i, j] = Jx[i, j]
         for j in range(nu):
-            acc = Ju[i, j]
-            for m in range(nx):
-                acc += Jx[i, m] * c * dprev_u[m, j]
-            dk_u[i, j] = acc
+            dk_u[i, j] = Ju[i, j]
+        if c == 0.0:
+            continue
+        for m in range(nx):
+            a = Jx[i, m] * c
+            if a == 0.0:
+                continue
+            for j in range(nx):
+                dk_x[i, j] += a * dprev_x[m, j]
+            for j in range(nu):
+                dk_u[i, j] += a * dprev_u[m, j]
 
 
 @njit(cache=False)
@@ -203,3 +209,33 @@ def linearize(model: Model, X: FloatArray, U: FloatArray, h: float,
     _linearize(cls.rhs_compiled, cls.jac_compiled, X, U, model.parameter_vector(), float(h),
                *out)
     return out
+
+
+def sensitivity_pattern(model: Model, *, samples: int = 16,
+                        seed: int = 0) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """Structural non-zeros of the RK4 sensitivities ``dF/dx`` and ``dF/du``.
+
+    The continuous Jacobian patterns ``S_x``, ``S_u`` are the union of non-zeros at random
+    points inside the bounds (an entry that is not identically zero is non-zero at a random
+    point with probability one); the chain rule through the four RK4 stages then gives
+    ``pattern(dF/dx) = pattern(I + S_x + S_x^2 + S_x^3 + S_x^4)`` and
+    ``pattern(dF/du) = pattern((I + S_x + S_x^2 + S_x^3) S_u)``. The QP stores only these
+    entries, which keeps its KKT matrix, and so every factorization, small.
+    """
+    rng = np.random.default_rng(seed)
+    lo = np.where(np.isfinite(model.x_lower), model.x_lower, -3.0)
+    hi = np.where(np.isfinite(model.x_upper), model.x_upper, 3.0)
+    X = rng.uniform(0.9 * lo, 0.9 * hi, size=(samples, model.nx))
+    U = rng.uniform(0.9 * model.u_lower, 0.9 * model.u_upper, size=(samples, model.nu))
+    Jx, Ju = model.jacobians(X, U)
+    Sx = np.any(Jx != 0, axis=0).astype(np.int64)
+    Su = np.any(Ju != 0, axis=0).astype(np.int64)
+    eye = np.eye(model.nx, dtype=np.int64)
+    series = eye.copy()
+    power = eye.copy()
+    for _ in range(3):
+        power = np.minimum(power @ Sx, 1)
+        series = np.minimum(series + power, 1)
+    mask_B = (series @ Su) > 0
+    mask_A = np.minimum(series + np.minimum(power @ Sx, 1), 1) > 0
+    return mask_A, mask_B

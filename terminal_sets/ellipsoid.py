@@ -109,3 +109,72 @@ def inner_polytope(P: FloatArray, facets_per_pair: int = 8) -> InnerPolytope:
     volume = polygon_area**g2 * (2.0 * c) ** g1
     ball = math.pi ** (nx / 2.0) / math.gamma(nx / 2.0 + 1.0)
     return InnerPolytope(H=np.array(rows), h=np.array(offsets), volume_ratio=volume / ball)
+
+
+def unit_ball_volume(n: int) -> float:
+    """Volume of the unit ball of dimension ``n``: ``pi^(n/2) / Gamma(n/2 + 1)``."""
+    return math.pi ** (n / 2.0) / math.gamma(n / 2.0 + 1.0)
+
+
+def inscribed_box_volume_ratio(n: int) -> float:
+    """Volume ratio of the largest box (parallelepiped) inside an ``n``-dimensional ellipsoid.
+
+    In whitened coordinates the ellipsoid is the unit ball and every box of the state space is
+    a parallelepiped; the largest parallelepiped inside the ball is the cube of half-width
+    ``1/sqrt(n)``, so ``(2/sqrt(n))^n / V_n`` bounds the ratio of every inscribed box, the
+    axis-aligned ones included.
+    """
+    return (2.0 / math.sqrt(n)) ** n / unit_ball_volume(n)
+
+
+def inner_polytope_vertices(P: FloatArray, facets_per_pair: int = 8) -> FloatArray:
+    """Vertices of :func:`inner_polytope` for ``alpha = 1``, in state coordinates.
+
+    The polygon with normals at angles ``(k + 1/2) 2 pi / m`` and offset ``rho cos(pi/m)`` has
+    its vertices at angles ``k 2 pi / m`` on the circle of radius ``rho``; the vertices of the
+    product are all combinations (and ``+-c`` on an odd coordinate), mapped back by ``W^-1``.
+
+    Returns
+    -------
+    ndarray
+        Shape (m^(nx//2) * 2^(nx%2), nx).
+    """
+    nx = P.shape[0]
+    g2, g1, rho, c = product_radii(nx)
+    m = facets_per_pair
+    angles = np.arange(m) * 2.0 * np.pi / m
+    polygon = rho * np.column_stack([np.cos(angles), np.sin(angles)])
+    factors = [polygon] * g2 + [np.array([[c], [-c]])] * g1
+    grids = np.meshgrid(*[np.arange(len(f)) for f in factors], indexing="ij")
+    picks = [g.ravel() for g in grids]
+    w = np.concatenate([f[p] for f, p in zip(factors, picks, strict=True)], axis=1)
+    W = whitening(P)
+    return np.linalg.solve(W, w.T).T
+
+
+def lemma2_alpha(alpha: float, H_x: FloatArray, P: FloatArray, delta_theta: FloatArray) -> float:
+    """Radius of the shifted terminal set after a rendezvous update (Lemma 2).
+
+    .. math::
+
+        \\alpha(t_{k+1}) = \\alpha(t_k) + \\| H_x \\Delta\\theta \\|_P
+
+    (the paper writes ``Delta theta = eta v_theta``).
+
+    Parameters
+    ----------
+    alpha
+        Radius before the update (P-norm).
+    H_x
+        Steady-state map, shape (nx, 3).
+    P
+        Terminal weight, shape (nx, nx).
+    delta_theta
+        Change of the rendezvous point, shape (3,), in metres.
+
+    Returns
+    -------
+    float
+        The grown radius.
+    """
+    return float(alpha) + float(p_norm(np.asarray(H_x) @ np.asarray(delta_theta), P))

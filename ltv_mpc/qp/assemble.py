@@ -114,8 +114,10 @@ class QPProblem:
         """Affine LTV dynamics ``x_{k+1} = A_k x_k + B_k u_k + c_k`` about the reference."""
         lay = self.layout
         data = lay.A.data
-        data[lay.pos_Ad] = -Ad
-        data[lay.pos_Bd] = -Bd
+        ai, aj = lay.A_pattern
+        bi, bj = lay.B_pattern
+        data[lay.pos_Ad] = -Ad[:, ai, aj]
+        data[lay.pos_Bd] = -Bd[:, bi, bj]
         c = self._tmp_c
         np.matmul(Ad, X_ref[: lay.N, :, None], out=c[:, :, None])
         c += np.matmul(Bd, U_ref[:, :, None])[:, :, 0]

@@ -12,7 +12,8 @@ plus, for the conic variant, second-order cones listed in :attr:`QPLayout.soc_bl
 Rows of ``A``, in this order:
 
 * ``init``: ``x_0 = x(t_k)`` (nx rows);
-* ``dyn``: ``x_{k+1} - A_k x_k - B_k u_k = c_k`` (N nx rows);
+* ``dyn``: ``x_{k+1} - A_k x_k - B_k u_k = c_k`` (N nx rows; only the structural non-zeros
+  of the RK4 sensitivities, :func:`ltv_mpc.discretize.sensitivity_pattern`, are stored);
 * ``xbox``: bounded state components of ``x_1 .. x_N``;
 * ``ubox``: every input of ``u_0 .. u_{N-1}`` (input box intersected with the trust region);
 * ``slack``: ``0 <= s <= s_max``;
@@ -31,6 +32,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
+from ltv_mpc.discretize import sensitivity_pattern
 from ltv_mpc.errors import ConfigError
 from ltv_mpc.models.base import FloatArray, Model, NormConstraint
 
@@ -145,6 +147,8 @@ class QPLayout:
     pos_s: int
     pos_Ad: IntArray
     pos_Bd: IntArray
+    A_pattern: tuple[IntArray, IntArray]
+    B_pattern: tuple[IntArray, IntArray]
     pos_cut: IntArray
     pos_cut_slack: IntArray
     rows_init: IntArray
@@ -228,6 +232,7 @@ def build_layout(model: Model, *, N: int, Q: FloatArray, R: FloatArray, terminal
     """
     nx, nu = model.nx, model.nu
     n = (N + 1) * nx + N * nu + 1
+    mask_A, mask_B = sensitivity_pattern(model)
     x_cols = np.arange((N + 1) * nx).reshape(N + 1, nx)
     u_cols = (N + 1) * nx + np.arange(N * nu).reshape(N, nu)
     s_col = n - 1
@@ -258,8 +263,10 @@ def build_layout(model: Model, *, N: int, Q: FloatArray, R: FloatArray, terminal
     ones.append(ac.add(rows_init, x_cols[0]))
     rows_dyn = take(N * nx).reshape(N, nx)
     ones.append(ac.add(rows_dyn, x_cols[1:]))                          # + x_{k+1}
-    ids_Ad = ac.add(rows_dyn[:, :, None], x_cols[:N, None, :])         # - A_k x_k
-    ids_Bd = ac.add(rows_dyn[:, :, None], u_cols[:, None, :])          # - B_k u_k
+    ai, aj = np.nonzero(mask_A)
+    bi, bj = np.nonzero(mask_B)
+    ids_Ad = ac.add(rows_dyn[:, ai], x_cols[:N, aj])                   # - A_k x_k
+    ids_Bd = ac.add(rows_dyn[:, bi], u_cols[:, bj])                    # - B_k u_k
     xbox_index = np.flatnonzero(np.isfinite(model.x_lower) | np.isfinite(model.x_upper))
     rows_xbox = take(N * xbox_index.size).reshape(N, xbox_index.size)
     ones.append(ac.add(rows_xbox, x_cols[1:, xbox_index]))
@@ -317,7 +324,7 @@ def build_layout(model: Model, *, N: int, Q: FloatArray, R: FloatArray, terminal
         pos_s=int(ppos[ids_s][0]), pos_Ad=apos[ids_Ad], pos_Bd=apos[ids_Bd],
         pos_cut=apos[ids_cut], pos_cut_slack=apos[ids_cut_s], rows_init=rows_init,
         rows_dyn=rows_dyn, rows_xbox=rows_xbox, xbox_index=xbox_index, rows_ubox=rows_ubox,
-        row_slack=row_slack, rows_norm=rows_norm, rows_term=rows_term,
+        A_pattern=(ai, aj), B_pattern=(bi, bj), row_slack=row_slack, rows_norm=rows_norm, rows_term=rows_term,
         n_term=int(rows_term.size), terminal_rows=terminal_rows,
         norm_polygons=polygons, soc_blocks=tuple(soc), Q_pattern=(qi, qj), R_pattern=(ri, rj),
     )

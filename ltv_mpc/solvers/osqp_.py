@@ -24,8 +24,8 @@ DEFAULT_SETTINGS: dict[str, Any] = {
     "polishing": False,
     "adaptive_rho": True,
     "adaptive_rho_interval": 25,
-    "check_termination": 5,
-    "scaling": 10,
+    "check_termination": 1,
+    "scaling": 1,
     "warm_starting": True,
     "verbose": False,
 }

@@ -1,0 +1,230 @@
+"""An agent of Algorithm 1: its controller, its copy of theta, its alpha, and its step.
+
+:meth:`Agent.step` is steps (a)-(d) of Algorithm 1 for one agent at one sampling time:
+
+(a) apply the received theta messages, newest last (a message older than the theta the agent
+    already holds, by ``(step, sender)``, is ignored: with delays this keeps the newest value);
+(b) solve the OCP with the terminal set centred on ``x_bar = H_x theta`` of radius alpha_i;
+(c) the rendezvous condition ``V_o <= epsilon`` on the end of the nonlinear rollout of the
+    planned inputs; if violated, move theta by ``eta`` (eq. 13) and put a message in the outbox;
+(d) the stopping condition ``||y_i(t_k) - theta|| <= epsilon``.
+
+The agent applies the first planned input whether or not its stopping condition holds: Algorithm
+1 ends for the *team* when every agent meets it at the same step (the runner then ends the
+negotiation), and until then an agent that is already close keeps tracking theta rather than
+switching its controller off. After the negotiation the quadcopter tracks the boat's measured
+platform position (``Observation.landing_target``), which is sensing, not a message.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from ltv_mpc import MPC, Boat, Model, Plan, Quadcopter
+from ltv_mpc.errors import bad_value
+from ltv_mpc.models.base import FloatArray
+from sim.channel import Message
+from sim.rendezvous import ThetaSet, next_alpha, stopping_met, update_theta
+
+
+def make_model(kind: str) -> Model:
+    """The vehicle model of a kind, with its default parameters."""
+    if kind == "quadcopter":
+        return Quadcopter()
+    if kind == "boat":
+        return Boat()
+    raise bad_value("kind", kind, "one of boat, quadcopter")
+
+
+def build_controller(model: Model, *, horizon: float, dt: float, Q: ArrayLike, R: ArrayLike,
+                     terminal: str = "ellipsoid", solver: str = "osqp") -> MPC:
+    """The agent's MPC with the terminal ingredients of Lemma 1.
+
+    The ingredients (``K``, ``P``, ``alpha_bar``) come from
+    :func:`terminal_sets.compute_terminal_ingredients` (cached); this is the only place the
+    simulator chooses them.
+    """
+    from terminal_sets import compute_terminal_ingredients
+
+    ingredients = compute_terminal_ingredients(model, np.diag(np.asarray(Q, dtype=float)),
+                                               np.diag(np.asarray(R, dtype=float)))
+    return MPC(model, horizon=horizon, dt=dt, Q=Q, R=R, solver=solver, terminal=terminal,
+               ingredients=ingredients)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Observation:
+    """What an agent measures at ``t_k``.
+
+    Attributes
+    ----------
+    step
+        Sampling index ``k``.
+    t
+        Time ``t_k``, in seconds.
+    x
+        Measured state, shape (nx,).
+    landing_target
+        After the negotiation, the quadcopter's reference: the boat's current platform
+        position, shape (3,); ``None`` otherwise.
+    """
+
+    step: int
+    t: float
+    x: FloatArray
+    landing_target: FloatArray | None = None
+
+
+@dataclass(frozen=True, kw_only=True)
+class AgentReport:
+    """What happened inside one :meth:`Agent.step`.
+
+    Attributes
+    ----------
+    theta
+        Rendezvous point used in the OCP (after the inbox), shape (3,).
+    theta_next
+        The agent's theta after the rendezvous check, shape (3,).
+    alpha
+        Terminal radius used in the OCP (P-norm).
+    alpha_exceeds
+        Whether ``alpha > alpha_bar`` (possible under the literal Lemma 2 policy).
+    plan
+        The MPC plan.
+    V_o
+        Rendezvous value ``||y_hat(t_k + T) - theta||^2``, m^2 (``nan`` after negotiation).
+    triggered
+        Whether ``V_o > epsilon``.
+    updated
+        Whether theta was moved (and a message sent).
+    stop_met
+        Whether ``||y(t_k) - theta|| <= epsilon``.
+    messages_applied
+        Received messages that changed theta.
+    timing
+        Milliseconds: the plan's ``linearize, assemble, solve, predict, total`` plus ``trigger``
+        (rendezvous check and update) and ``agent`` (the whole step).
+    """
+
+    theta: FloatArray
+    theta_next: FloatArray
+    alpha: float
+    alpha_exceeds: bool
+    plan: Plan
+    V_o: float
+    triggered: bool
+    updated: bool
+    stop_met: bool
+    messages_applied: int
+    timing: dict[str, float]
+
+
+class Agent:
+    """One vehicle running Algorithm 1.
+
+    Parameters
+    ----------
+    index
+        The agent's index (its sender id).
+    mpc
+        Its controller.
+    theta
+        Initial rendezvous point ``theta(t0)``, shape (3,).
+    eta, epsilon
+        Step size (m) and tolerance (m^2 for the rendezvous condition, m for stopping).
+    theta_set
+        Admissible rendezvous points.
+    alpha_policy
+        ``"lemma2"``, ``"capped"`` or ``"fixed"`` (see :func:`sim.rendezvous.next_alpha`).
+    """
+
+    def __init__(self, index: int, mpc: MPC, theta: ArrayLike, *, eta: float, epsilon: float,
+                 theta_set: ThetaSet, alpha_policy: str = "lemma2") -> None:
+        self.index = int(index)
+        self.mpc = mpc
+        self.model = mpc.model
+        self.theta = np.asarray(theta, dtype=float).copy()
+        self.eta = float(eta)
+        self.epsilon = float(epsilon)
+        self.theta_set = theta_set
+        self.alpha_policy = alpha_policy
+        self.alpha_bar = float(mpc.alpha_bar)
+        self.alpha = self.alpha_bar
+        self.negotiating = True
+        self.stamp: tuple[int, int] = (-1, -1)
+        self.last_report: AgentReport | None = None
+
+    @property
+    def kind(self) -> str:
+        """Model kind."""
+        return self.model.kind
+
+    def end_negotiation(self) -> None:
+        """Rendezvous reached: no more theta updates or messages from this agent."""
+        self.negotiating = False
+
+    def _move_theta(self, theta: FloatArray) -> None:
+        delta = theta - self.theta
+        if np.any(delta != 0.0):
+            self.alpha = next_alpha(self.alpha_policy, self.alpha, self.alpha_bar,
+                                    self.model.H_x, self.mpc.P_terminal, delta)
+        self.theta = theta.copy()
+
+    def receive(self, inbox: Sequence[Message]) -> int:
+        """Step (a): apply the messages newer than the theta held; returns how many."""
+        applied = 0
+        if not self.negotiating:
+            return 0
+        for message in sorted(inbox, key=lambda m: m.stamp):
+            if message.stamp <= self.stamp:
+                continue
+            self._move_theta(message.theta_array())
+            self.stamp = message.stamp
+            applied += 1
+        return applied
+
+    def step(self, observation: Observation,
+             inbox: Sequence[Message] = ()) -> tuple[FloatArray, tuple[Message, ...]]:
+        """Steps (a)-(d) of Algorithm 1; returns the input to apply and the outbox.
+
+        The details are kept in :attr:`last_report`.
+        """
+        t_start = time.perf_counter()
+        applied = self.receive(inbox)
+        if observation.landing_target is not None:
+            self._move_theta(np.asarray(observation.landing_target, dtype=float))
+        theta_k = self.theta.copy()
+        alpha_k = self.alpha
+        plan = self.mpc.solve(observation.x, theta_k, alpha=alpha_k)
+        t_trigger = time.perf_counter()
+        outbox: tuple[Message, ...] = ()
+        V_o = float("nan")
+        triggered = updated = False
+        if self.negotiating:
+            upd = update_theta(theta_k, plan.nominal_outputs[-1], eta=self.eta,
+                               epsilon=self.epsilon, theta_set=self.theta_set)
+            V_o, triggered, updated = upd.V_o, upd.triggered, upd.updated
+            if updated:
+                self._move_theta(upd.theta)
+                self.stamp = (observation.step, self.index)
+                outbox = (Message(sender=self.index, t_sent=observation.t,
+                                  step=observation.step,
+                                  theta=(float(upd.theta[0]), float(upd.theta[1]),
+                                         float(upd.theta[2]))),)
+        trigger_ms = 1e3 * (time.perf_counter() - t_trigger)
+        y = self.model.C @ observation.x
+        stop = stopping_met(y, theta_k, self.epsilon)
+        timing = dict(plan.timing)
+        timing["trigger"] = trigger_ms
+        timing["agent"] = 1e3 * (time.perf_counter() - t_start)
+        self.last_report = AgentReport(
+            theta=theta_k, theta_next=self.theta.copy(), alpha=alpha_k,
+            alpha_exceeds=alpha_k > self.alpha_bar * (1 + 1e-12), plan=plan, V_o=V_o,
+            triggered=triggered, updated=updated, stop_met=stop, messages_applied=applied,
+            timing=timing)
+        return plan.first_input.copy(), outbox

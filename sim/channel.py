@@ -1,0 +1,179 @@
+"""The communication channel between agents: frozen messages, delivery, counters.
+
+Agents never touch each other: an agent's outbox goes to :meth:`Channel.send`, and the runner
+hands each agent its inbox from :meth:`Channel.deliver`. A message sent at step ``k`` is due at
+step ``k + min_delay + delay_steps``; the runner passes ``min_delay = 0`` in sequential mode (the
+agents after the sender read it in the same step, Remark 2 of the paper) and ``min_delay = 1`` in
+parallel mode. The :class:`NetworkConfig` defaults to a perfect channel; its ``loss`` and
+``duplicate`` probabilities are drawn from a seeded generator so that runs are reproducible.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ltv_mpc.errors import bad_value
+from ltv_mpc.models.base import FloatArray
+
+
+@dataclass(frozen=True, kw_only=True)
+class NetworkConfig:
+    """Imperfections of the channel (all default to a perfect channel).
+
+    Parameters
+    ----------
+    delay_steps
+        Extra delivery delay, in sampling periods (integer >= 0).
+    loss
+        Probability that a message is lost for a given recipient, in [0, 1).
+    duplicate
+        Probability that a delivered message is delivered a second time one step later, [0, 1).
+    seed
+        Seed of the generator that draws losses and duplicates.
+    """
+
+    delay_steps: int = 0
+    loss: float = 0.0
+    duplicate: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.delay_steps, int) and self.delay_steps >= 0):
+            raise bad_value("network.delay_steps", self.delay_steps, "an integer >= 0")
+        for name in ("loss", "duplicate"):
+            value = getattr(self, name)
+            if not (isinstance(value, float | int) and 0.0 <= value < 1.0):
+                raise bad_value(f"network.{name}", value, "a probability in [0, 1)")
+        if not isinstance(self.seed, int):
+            raise bad_value("network.seed", self.seed, "an integer")
+
+    @property
+    def perfect(self) -> bool:
+        """Whether the channel neither delays, loses nor duplicates."""
+        return self.delay_steps == 0 and self.loss == 0.0 and self.duplicate == 0.0
+
+
+@dataclass(frozen=True, kw_only=True)
+class Message:
+    """A rendezvous-point message ``{sender, t_sent, theta}`` of Algorithm 1.
+
+    Attributes
+    ----------
+    sender
+        Index of the sending agent.
+    t_sent
+        Time of sending, in seconds.
+    step
+        Sampling step ``k`` of sending.
+    theta
+        The new rendezvous point, metres, as a tuple of 3 floats.
+    """
+
+    sender: int
+    t_sent: float
+    step: int
+    theta: tuple[float, float, float]
+
+    @property
+    def stamp(self) -> tuple[int, int]:
+        """Ordering key ``(step, sender)``: later steps, then higher senders, are newer."""
+        return (self.step, self.sender)
+
+    def theta_array(self) -> FloatArray:
+        """``theta`` as an array, shape (3,)."""
+        return np.array(self.theta, dtype=float)
+
+
+@dataclass
+class ChannelCounters:
+    """What the channel has carried so far."""
+
+    sent: int = 0
+    delivered: int = 0
+    lost: int = 0
+    duplicated: int = 0
+    floats_sent: int = 0
+
+
+@dataclass
+class _Pending:
+    due: int
+    recipient: int
+    message: Message
+
+
+class Channel:
+    """Broadcast channel between ``n_agents`` agents.
+
+    Parameters
+    ----------
+    n_agents
+        Number of agents; a message is addressed to every agent but its sender.
+    config
+        Network imperfections; default a perfect channel.
+    """
+
+    def __init__(self, n_agents: int, config: NetworkConfig | None = None) -> None:
+        self.n_agents = int(n_agents)
+        self.config = config or NetworkConfig()
+        self.counters = ChannelCounters()
+        self.log: list[Message] = []
+        self._pending: list[_Pending] = []
+        self._rng = np.random.default_rng(self.config.seed)
+
+    def send(self, message: Message, *, min_delay: int = 0) -> None:
+        """Broadcast ``message`` to the other agents, due ``min_delay + delay_steps`` later."""
+        self.counters.sent += 1
+        self.counters.floats_sent += len(message.theta)
+        self.log.append(message)
+        due = message.step + int(min_delay) + self.config.delay_steps
+        for recipient in range(self.n_agents):
+            if recipient == message.sender:
+                continue
+            if self.config.loss > 0.0 and self._rng.random() < self.config.loss:
+                self.counters.lost += 1
+                continue
+            self._pending.append(_Pending(due, recipient, message))
+            if self.config.duplicate > 0.0 and self._rng.random() < self.config.duplicate:
+                self.counters.duplicated += 1
+                self._pending.append(_Pending(due + 1, recipient, message))
+
+    def deliver(self, recipient: int, step: int) -> tuple[Message, ...]:
+        """Messages due for ``recipient`` at ``step``, oldest first (by ``(step, sender)``)."""
+        due = [p for p in self._pending if p.recipient == recipient and p.due <= step]
+        if not due:
+            return ()
+        self._pending = [p for p in self._pending if not (p.recipient == recipient
+                                                          and p.due <= step)]
+        self.counters.delivered += len(due)
+        return tuple(sorted((p.message for p in due), key=lambda m: m.stamp))
+
+    @property
+    def in_flight(self) -> int:
+        """Messages sent but not yet delivered."""
+        return len(self._pending)
+
+
+@dataclass(frozen=True, kw_only=True)
+class PeriodicBaseline:
+    """Counts of a periodic scheme where every agent broadcasts every step.
+
+    Each broadcast carries theta (3 floats) and the predicted output trajectory
+    (``(N + 1) x 3`` floats), as the earlier distributed schemes do.
+    """
+
+    n_agents: int
+    horizon_steps: int
+    steps: int
+
+    @property
+    def messages(self) -> int:
+        """Broadcasts of the periodic scheme over ``steps`` steps."""
+        return self.n_agents * self.steps
+
+    @property
+    def floats(self) -> int:
+        """Floats sent by the periodic scheme."""
+        return self.messages * (3 + 3 * (self.horizon_steps + 1))

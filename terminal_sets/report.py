@@ -1,0 +1,186 @@
+"""``ltv-mpc terminal``: the terminal ingredients of the paper's agents, checked and reported."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import dataclass
+from typing import Any, NoReturn
+
+import numpy as np
+
+from ltv_mpc.errors import ConfigError
+from ltv_mpc.models import Boat, Model, Quadcopter
+from ltv_mpc.models.base import FloatArray
+from terminal_sets.cache import to_json_dict
+from terminal_sets.compute import compute_terminal_ingredients
+from terminal_sets.ellipsoid import inner_polytope, inscribed_box_volume_ratio, lemma2_alpha
+from terminal_sets.ingredients import TerminalIngredients
+from terminal_sets.verify import SimulationReport, simulate_terminal_set
+
+PROG = "ltv-mpc terminal"
+#: ``alpha_bar`` reported in the paper's section 5.
+PAPER_ALPHA_BAR = {"quadcopter": 0.2064, "boat": 0.7129}
+#: Update of the rendezvous point used for the Lemma 2 growth, m (``eta = 0.1`` times a unit
+#: direction).
+THETA_STEP = 0.1
+
+
+def paper_model(kind: str) -> Model:
+    """The default model of ``kind`` (``"quadcopter"`` or ``"boat"``)."""
+    return Quadcopter() if kind == "quadcopter" else Boat()
+
+
+def paper_weights(kind: str) -> tuple[FloatArray, FloatArray]:
+    """The paper's ``(Q, R)``: ``diag(30,30,6,1,...,1), I4`` and ``diag(5,5,1,1,1,1), I3``."""
+    if kind == "quadcopter":
+        return np.diag([30.0, 30.0, 6.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]), np.eye(4)
+    return np.diag([5.0, 5.0, 1.0, 1.0, 1.0, 1.0]), np.eye(3)
+
+
+@dataclass(frozen=True, kw_only=True)
+class AgentReport:
+    """Everything ``ltv-mpc terminal`` prints for one agent.
+
+    Attributes
+    ----------
+    model
+        The model.
+    ingredients
+        Its terminal ingredients for the paper's weights.
+    check
+        Closed-loop simulation check at ``alpha_bar``.
+    volume_ratio
+        Volume of the inner polytope over that of the ellipsoid.
+    box_volume_ratio
+        Upper bound of the ratio of any box inscribed in the ellipsoid.
+    lemma2_growth
+        Growth ``||H_x 0.1 e||_P`` of alpha after one theta update of 0.1 m along x and y.
+    """
+
+    model: Model
+    ingredients: TerminalIngredients
+    check: SimulationReport
+    volume_ratio: float
+    box_volume_ratio: float
+    lemma2_growth: dict[str, float]
+
+
+def agent_report(kind: str, *, kappa: float | None, kappa_fraction: float,
+                 n_points: int) -> AgentReport:
+    """Compute and check the ingredients of one agent with the paper's weights."""
+    model = paper_model(kind)
+    Q, R = paper_weights(kind)
+    ing = compute_terminal_ingredients(model, Q, R, kappa=kappa, kappa_fraction=kappa_fraction)
+    check = simulate_terminal_set(model, ing, n_points=n_points)
+    growth = {axis: lemma2_alpha(0.0, model.H_x, ing.P, THETA_STEP * np.eye(3)[i])
+              for i, axis in enumerate("xy")}
+    return AgentReport(model=model, ingredients=ing, check=check,
+                       volume_ratio=inner_polytope(ing.P).volume_ratio,
+                       box_volume_ratio=inscribed_box_volume_ratio(model.nx),
+                       lemma2_growth=growth)
+
+
+def format_report(rep: AgentReport) -> str:
+    """Human-readable block of one agent."""
+    ing, model = rep.ingredients, rep.model
+    paper = PAPER_ALPHA_BAR[ing.kind]
+    radii = ", ".join(f"{k.split(':', 1)[1]} {v:.4g}" for k, v in ing.margins.items()
+                      if k.startswith("radius:"))
+    K_clean = np.where(np.abs(ing.K) < 5e-5, 0.0, ing.K)
+    K_rows = "\n".join("    " + " ".join(f"{v:8.4f}" for v in row) for row in K_clean)
+    margins = ", ".join(f"{k} {v:.3g}" for k, v in rep.check.worst_margins.items())
+    growth = rep.lemma2_growth
+    lines = [
+        f"{ing.kind}: x = [{', '.join(model.state_names)}], u = [{', '.join(model.input_names)}]",
+        "  K (u = u_bar + K (x - x_bar)):", K_rows,
+        "  eig(P): " + " ".join(f"{v:.4g}" for v in np.linalg.eigvalsh(ing.P)),
+        f"  kappa = {ing.kappa:.4g} 1/s (bound {ing.kappa_bound:.4g}, "
+        f"fraction {ing.kappa / ing.kappa_bound:.3g})",
+        f"  r1 = {ing.r1:.4f}; radius per constraint: {radii}",
+        f"  alpha_bar = {ing.alpha_bar:.4f} (paper {paper:.4f}), "
+        f"binding: {ing.binding_constraint}",
+        f"  decrease max on the set: {ing.margins['decrease_max']:.4g} (must be <= 0)",
+        f"  simulation check: {rep.check.n_points} points, {rep.check.n_steps * rep.check.dt:.3g}"
+        f" s, {rep.check.n_violations} violations; worst margins: {margins}",
+        f"  inner polytope volume ratio {rep.volume_ratio:.4g} "
+        f"(any inscribed box <= {rep.box_volume_ratio:.4g})",
+        f"  Lemma 2: one theta update of {THETA_STEP} m grows alpha by ||H_x {THETA_STEP} e||_P"
+        f" = {growth['x']:.4f} (x), {growth['y']:.4f} (y), "
+        f"{max(growth.values()) / ing.alpha_bar:.2f} x alpha_bar",
+    ]
+    return "\n".join(lines)
+
+
+def report_json(rep: AgentReport) -> dict[str, Any]:
+    """JSON entry of one agent (the keys of :func:`terminal_sets.cache.to_json_dict` and more)."""
+    data = to_json_dict(rep.ingredients)
+    data["margins"].update({f"simulation:{k}": v for k, v in rep.check.worst_margins.items()})
+    data["paper_alpha_bar"] = PAPER_ALPHA_BAR[rep.ingredients.kind]
+    data["simulation_violations"] = rep.check.n_violations
+    data["volume_ratio"] = rep.volume_ratio
+    data["lemma2_growth"] = rep.lemma2_growth
+    return data
+
+
+class _UsageError(Exception):
+    """Raised by the parser instead of exiting."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        raise _UsageError(message)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Parser of ``ltv-mpc terminal``."""
+    parser = _Parser(prog=PROG, description="Terminal ingredients (K, P, kappa, r1, alpha_bar) "
+                     "of the paper's agents, with the paper's weights, checked by simulation.")
+    parser.add_argument("--agent", choices=("quadcopter", "boat"),
+                        help="only this agent (default: both)")
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument("--kappa", type=float, help="decay rate, 1/s, in [0, kappa bound)")
+    group.add_argument("--kappa-fraction", type=float, default=0.9,
+                       help="fraction of the kappa bound, in [0, 1) (default 0.9)")
+    parser.add_argument("--points", type=int, default=2000,
+                        help="initial states of the simulation check (default 2000)")
+    parser.add_argument("--json", metavar="FILE", help="also write the results to FILE")
+    return parser
+
+
+def terminal_command(argv: list[str] | None = None) -> int:
+    """Run ``ltv-mpc terminal``; return the exit code (0 ok, 2 on a user error).
+
+    Parameters
+    ----------
+    argv
+        Arguments after ``terminal``; ``None`` reads ``sys.argv[1:]``.
+    """
+    try:
+        args = build_parser().parse_args(argv)
+    except _UsageError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+    except SystemExit as exc:  # --help
+        return exc.code if isinstance(exc.code, int) else 0
+    kinds = [args.agent] if args.agent else ["quadcopter", "boat"]
+    reports: list[AgentReport] = []
+    for kind in kinds:
+        try:
+            reports.append(agent_report(kind, kappa=args.kappa,
+                                        kappa_fraction=args.kappa_fraction,
+                                        n_points=args.points))
+        except ConfigError as exc:
+            print(f"{PROG}: error: {kind}: {exc}", file=sys.stderr)
+            return 2
+    print("\n\n".join(format_report(rep) for rep in reports))
+    if args.json:
+        try:
+            with open(args.json, "w", encoding="utf-8") as stream:
+                json.dump({"agents": [report_json(rep) for rep in reports]}, stream, indent=2)
+        except OSError as exc:
+            print(f"{PROG}: error: --json: cannot write {args.json!r}: {exc.strerror}",
+                  file=sys.stderr)
+            return 2
+    return 0

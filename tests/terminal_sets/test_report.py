@@ -1,0 +1,54 @@
+"""The ``ltv-mpc terminal`` command."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from ltv_mpc.models import Quadcopter
+from terminal_sets import steady_state_linearization
+from terminal_sets.report import paper_weights, terminal_command
+
+KEYS = {"kind", "K", "P", "kappa", "kappa_bound", "r1", "alpha_bar", "binding_constraint",
+        "margins", "paper_alpha_bar"}
+
+
+def test_json_output(tmp_path, capsys):
+    path = tmp_path / "terminal.json"
+    assert terminal_command(["--agent", "quadcopter", "--json", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "alpha_bar" in out and "0.2064" in out and "Lemma 2" in out
+    (entry,) = json.loads(path.read_text())["agents"]
+    assert KEYS <= set(entry)
+    assert entry["kind"] == "quadcopter"
+    assert entry["paper_alpha_bar"] == 0.2064
+    K, P, kappa = np.array(entry["K"]), np.array(entry["P"]), entry["kappa"]
+    Q, R = paper_weights("quadcopter")
+    A, B = steady_state_linearization(Quadcopter())
+    A_shift = A + B @ K + kappa * np.eye(9)
+    residual = A_shift.T @ P + P @ A_shift + Q + K.T @ R @ K
+    assert np.max(np.abs(residual)) <= 1e-9
+    assert entry["margins"]["decrease_max"] <= 0
+
+
+@pytest.mark.parametrize("argv", [
+    ["--agent", "boat", "--kappa", "5"],
+    ["--agent", "quadcopter", "--kappa", "-0.5"],
+    ["--kappa", "0.95"],  # inside the quadcopter's bound (1), outside the boat's (0.867)
+    ["--kappa-fraction", "1.2"],
+])
+def test_bad_kappa_is_one_line_and_exit_2(argv, capsys):
+    assert terminal_command(argv) == 2
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1
+    assert "kappa" in lines[0] and "[0, " in lines[0]
+    assert "Traceback" not in captured.err
+    assert captured.out == ""
+
+
+def test_usage_error_is_one_line(capsys):
+    assert terminal_command(["--agent", "submarine"]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
