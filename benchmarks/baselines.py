@@ -402,7 +402,7 @@ class IpoptNMPC:
         U, X = self._unpack(w, x0)
         return BaselinePlan(first_input=U[0].copy(), inputs=U, states=X,
                             status=str(stats.get("return_status", "unknown")), success=success,
-                            iterations=int(stats.get("iter_count", -1)),
+                            iterations=max(int(stats.get("iter_count", -1)), -1),
                             slack=float(max(w[-1], 0.0)) if self.terminal else 0.0,
                             linearize_ms=0.0, solve_ms=1e3 * (t1 - t0),
                             total_ms=1e3 * (time.perf_counter() - t_start))
@@ -538,7 +538,8 @@ class QpmpcLTV:
         status, success = "not solved", False
         X_plan = U_plan = None
         rounds = 0
-        for rounds in range(1, self.sqp_iterations + 1):  # noqa: B007 (reported below)
+        for _ in range(self.sqp_iterations):
+            rounds += 1
             t0 = time.perf_counter()
             X_ref = rollout(m, x0, U_ref, self.dt)
             A, B, _ = linearize(m, X_ref, U_ref, self.dt)

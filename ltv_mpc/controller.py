@@ -454,8 +454,9 @@ class MPC:
         x_bar, u_bar = self.model.steady_state(theta_arr)
         cold = self.memory.inputs is None
         seeded = None
-        if cold and self._cold_start_delegate() is not None:
-            seeded = self._cold_start_delegate().solve(x0, theta_arr, alpha=alpha_k)
+        delegate = self._cold_start_delegate() if cold else None
+        if delegate is not None:
+            seeded = delegate.solve(x0, theta_arr, alpha=alpha_k)
             if not seeded.fallback:
                 self.memory.inputs = seeded.inputs
                 self.memory.nominal_terminal = seeded.nominal_states[-1]
@@ -496,6 +497,8 @@ class MPC:
                 break
             assert result.x is not None
             X_plan, U_plan = self._unpack(result.x)
+            # solver tolerances may leave an input a hair outside U: apply its projection
+            U_plan = np.clip(U_plan, self.model.u_lower, self.model.u_upper)
             step = np.max(np.abs(U_plan - U_ref) / self._u_range)
             U_ref = U_plan
             if not cold and sqp >= max_sqp:

@@ -101,7 +101,7 @@ def constraint_radii(model: Model, K: FloatArray, P: FloatArray) -> tuple[Constr
         One entry per bounded state, per input and per norm constraint.
     """
     x_bar, u_bar = model.steady_state(np.zeros(3))
-    P_inv = np.linalg.inv(P)
+    P_inv = np.asarray(np.linalg.inv(P), dtype=np.float64)
     radii: list[ConstraintRadius] = []
     eye = np.eye(model.nx)
     for i, name in enumerate(model.state_names):
@@ -288,13 +288,16 @@ def alpha_bar_bisection(problem: DecreaseProblem, r1: float, *, seed: int = 0,
     alpha_bar : float
         The radius, P-norm (``alpha_bar = r1`` when the decrease condition holds on all of it).
     maximum : DecreaseMaximum
-        The decrease maximum on the ball of radius ``alpha_bar``.
+        The decrease maximum on the ball of radius ``alpha_bar`` (value ``-inf`` if no positive
+        radius passed).
     """
+    none = DecreaseMaximum(radius=0.0, value=-np.inf, argmax=np.zeros(problem.P.shape[0]))
+    if r1 <= 0.0:
+        return 0.0, none
     at_r1 = max_decrease(problem, r1, seed=seed, n_starts=n_starts)
     if at_r1.value <= 0.0:
         return r1, at_r1
-    lo, hi = 0.0, r1
-    best: DecreaseMaximum | None = None
+    lo, hi, best = 0.0, r1, none
     while hi - lo > BISECTION_RTOL * r1:
         mid = 0.5 * (lo + hi)
         trial = max_decrease(problem, mid, seed=seed, n_starts=n_starts)
@@ -302,7 +305,4 @@ def alpha_bar_bisection(problem: DecreaseProblem, r1: float, *, seed: int = 0,
             lo, best = mid, trial
         else:
             hi = mid
-    if best is None:
-        best = max_decrease(problem, lo, seed=seed, n_starts=n_starts) if lo > 0 else \
-            DecreaseMaximum(radius=0.0, value=-np.inf, argmax=np.zeros(problem.P.shape[0]))
     return lo, best

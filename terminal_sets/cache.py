@@ -31,7 +31,10 @@ _memory: dict[str, TerminalIngredients] = {}
 
 
 def cache_dir() -> Path:
-    """Directory of the on-disk cache: ``$LTV_MPC_CACHE/terminal`` or ``~/.cache/ltv-mpc/terminal``."""
+    """Directory of the on-disk cache.
+
+    ``$LTV_MPC_CACHE/terminal`` if the variable is set, else ``~/.cache/ltv-mpc/terminal``.
+    """
     root = os.environ.get(ENV_VAR)
     base = Path(root) if root else Path.home() / ".cache" / "ltv-mpc"
     return base / "terminal"

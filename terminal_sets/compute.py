@@ -138,6 +138,9 @@ def compute_terminal_ingredients(model: Model, Q: ArrayLike, R: ArrayLike, *,
     P = lyapunov_weight(A, B, K, Qm, Rm, kappa_value)
     radii = constraint_radii(model, K, P)
     binding = r1_radius(radii)
+    if not np.isfinite(binding.radius):
+        raise ConfigError(f"{model.kind}: no state or input constraint bounds the terminal set; "
+                          "expected at least one finite bound")
     problem = decrease_problem(model, K, P, Qm, Rm, kappa_value, variant)
     alpha_bar, maximum = alpha_bar_bisection(problem, binding.radius, seed=int(seed),
                                              n_starts=int(n_starts))

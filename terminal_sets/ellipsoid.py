@@ -20,7 +20,7 @@ def p_norm(d: FloatArray, P: FloatArray) -> FloatArray:
 
 def whitening(P: FloatArray) -> FloatArray:
     """``W`` with ``||d||_P = ||W d||``, i.e. ``W^T W = P`` (``W = L^T`` for ``P = L L^T``)."""
-    return np.linalg.cholesky(P).T
+    return np.asarray(np.linalg.cholesky(P).T, dtype=np.float64)
 
 
 def tangent_cut(d: FloatArray, P: FloatArray) -> FloatArray | None:

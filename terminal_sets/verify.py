@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.optimize
+from numpy.typing import NDArray
 
 from ltv_mpc.errors import bad_value
 from ltv_mpc.models.base import FloatArray, Model
@@ -34,6 +35,7 @@ from terminal_sets.ellipsoid import (
 )
 from terminal_sets.ingredients import TerminalIngredients, steady_state_linearization
 
+BoolArray = NDArray[np.bool_]
 CONSTRAINT_TOL = 1e-9
 DECREASE_RTOL = 1e-7
 
@@ -88,7 +90,7 @@ def boundary_and_inner_points(P: FloatArray, alpha: float, n_points: int,
                               seed: int) -> FloatArray:
     """Seeded deviations ``d``, shape (n_points, nx): half on ``||d||_P = alpha``, half inside."""
     Z = unit_ball_samples(P.shape[0], n_points, seed + 1)
-    return alpha * np.linalg.solve(whitening(P), Z.T).T
+    return np.asarray(alpha * np.linalg.solve(whitening(P), Z.T).T, dtype=np.float64)
 
 
 def rk4_batch(rhs: Callable[[FloatArray], FloatArray], X: FloatArray, h: float) -> FloatArray:
@@ -183,10 +185,10 @@ class _MarginTracker:
 
     def __init__(self, n_points: int) -> None:
         self.worst: dict[str, float] = {}
-        self.flags: dict[str, FloatArray] = {}
+        self.flags: dict[str, BoolArray] = {}
         self.n_points = n_points
 
-    def add(self, name: str, margin: FloatArray, violated: FloatArray) -> None:
+    def add(self, name: str, margin: FloatArray, violated: BoolArray) -> None:
         self.worst[name] = min(self.worst.get(name, np.inf), float(np.min(margin)))
         previous = self.flags.get(name, np.zeros(self.n_points, dtype=bool))
         self.flags[name] = previous | violated
@@ -276,7 +278,7 @@ def check_inner_polytope(P: FloatArray, polytope: InnerPolytope, facets_per_pair
     lp_support = np.array([_lp_support(c, H, h) for c in directions])
     Z = unit_ball_samples(P.shape[0], 2 * n_samples, seed + 2)[:n_samples]
     D = np.linalg.solve(whitening(P), Z.T).T
-    fraction = float(np.mean(np.all(D @ H.T <= h, axis=1)))
+    fraction = float(np.mean(np.all(h >= D @ H.T, axis=1)))
     return PolytopeReport(
         n_vertices=len(vertices), max_facet_residual=float(np.max(residual)),
         min_active_facets=int(np.min(active)),

@@ -145,7 +145,7 @@ class QPProblem:
         self.u[rows] = np.minimum(u_upper, centre + trust_region)
 
     def set_terminal_rows(self, G: FloatArray, offset: FloatArray) -> None:
-        """Rows ``G x_N - s <= offset``, shape (n_term, nx) and (n_term,); NaN offsets free a row."""
+        """Rows ``G x_N - s <= offset``, shapes (n_term, nx), (n_term,); NaN frees a row."""
         lay = self.layout
         lay.A.data[lay.pos_cut] = G
         free = np.isnan(offset)

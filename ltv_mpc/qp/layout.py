@@ -163,10 +163,14 @@ class QPLayout:
     terminal_rows: str
     norm_polygons: tuple[NormPolygon, ...]
     soc_blocks: tuple[SocBlock, ...] = field(default_factory=tuple)
-    Q_pattern: tuple[IntArray, IntArray] = field(default_factory=lambda: (np.zeros(0, np.int64),) * 2)
-    R_pattern: tuple[IntArray, IntArray] = field(default_factory=lambda: (np.zeros(0, np.int64),) * 2)
+    Q_pattern: tuple[IntArray, IntArray] = field(default_factory=lambda: _empty_pattern())
+    R_pattern: tuple[IntArray, IntArray] = field(default_factory=lambda: _empty_pattern())
     z_shift: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     y_shift: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+
+
+def _empty_pattern() -> tuple[IntArray, IntArray]:
+    return np.zeros(0, np.int64), np.zeros(0, np.int64)
 
 
 class _Coo:
@@ -324,9 +328,11 @@ def build_layout(model: Model, *, N: int, Q: FloatArray, R: FloatArray, terminal
         pos_s=int(ppos[ids_s][0]), pos_Ad=apos[ids_Ad], pos_Bd=apos[ids_Bd],
         pos_cut=apos[ids_cut], pos_cut_slack=apos[ids_cut_s], rows_init=rows_init,
         rows_dyn=rows_dyn, rows_xbox=rows_xbox, xbox_index=xbox_index, rows_ubox=rows_ubox,
-        A_pattern=(ai, aj), B_pattern=(bi, bj), row_slack=row_slack, rows_norm=rows_norm, rows_term=rows_term,
+        A_pattern=(ai, aj), B_pattern=(bi, bj), row_slack=row_slack, rows_norm=rows_norm,
+        rows_term=rows_term,
         n_term=int(rows_term.size), terminal_rows=terminal_rows,
-        norm_polygons=polygons, soc_blocks=tuple(soc), Q_pattern=(qi, qj), R_pattern=(ri, rj),
+        norm_polygons=polygons, soc_blocks=tuple(soc), Q_pattern=(qi, qj),
+        R_pattern=(ri, rj),
     )
     layout.z_shift = _shift_map(layout)
     layout.y_shift = _shift_row_map(layout)

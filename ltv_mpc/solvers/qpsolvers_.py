@@ -29,6 +29,9 @@ from ltv_mpc.solvers.base import (
 #: Solvers that need dense matrices in qpsolvers.
 _DENSE = {"quadprog", "daqp", "qpoases", "cvxopt", "kvxopt", "hpipm"}
 
+#: Solvers that reject infinite bounds: their finite box bounds become rows of G.
+_FINITE_ONLY = {"ecos"}
+
 #: The qpsolvers name of our backend names (they differ only where ours would clash).
 _QPSOLVERS_NAME = {"clarabel_qp": "clarabel", "osqp_qpsolvers": "osqp"}
 
@@ -90,9 +93,16 @@ class QpsolversBackend:
         lo = g[np.isfinite(prob.l[g])]
         G = sp.vstack([A[up], -A[lo]]).tocsc()
         h = np.concatenate([prob.u[up], -prob.l[lo]])
+        if self.solver_name in _FINITE_ONLY:
+            eye = sp.identity(prob.layout.n, format="csr")
+            fin_u = np.flatnonzero(np.isfinite(ub))
+            fin_l = np.flatnonzero(np.isfinite(lb))
+            G = sp.vstack([G, eye[fin_u], -eye[fin_l]]).tocsc()
+            h = np.concatenate([h, ub[fin_u], -lb[fin_l]])
+        bounds = {} if self.solver_name in _FINITE_ONLY else {"lb": lb, "ub": ub}
         Aeq = A[self._eq].tocsc()
         return {"P": self._P, "q": prob.q, "G": G.toarray() if dense else G, "h": h,
-                "A": Aeq.toarray() if dense else Aeq, "b": prob.u[self._eq], "lb": lb, "ub": ub}
+                "A": Aeq.toarray() if dense else Aeq, "b": prob.u[self._eq], **bounds}
 
     def solve(self) -> SolveResult:
         """Solve through ``qpsolvers.solve_problem``; never raises on a failed solve."""

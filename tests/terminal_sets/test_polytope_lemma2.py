@@ -54,7 +54,7 @@ def test_vertices_scale_with_alpha():
     poly = inner_polytope(P, 8)
     alpha = 0.37
     V = alpha * inner_polytope_vertices(P, 8)
-    assert np.all(V @ poly.H.T <= alpha * poly.h + 1e-12)
+    assert np.all(alpha * poly.h + 1e-12 >= V @ poly.H.T)
     assert np.max(p_norm(V, P)) <= alpha * (1 + 1e-12)
 
 

@@ -21,7 +21,7 @@ def test_json_output(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "alpha_bar" in out and "0.2064" in out and "Lemma 2" in out
     (entry,) = json.loads(path.read_text())["agents"]
-    assert KEYS <= set(entry)
+    assert set(entry) >= KEYS
     assert entry["kind"] == "quadcopter"
     assert entry["paper_alpha_bar"] == 0.2064
     K, P, kappa = np.array(entry["K"]), np.array(entry["P"]), entry["kappa"]

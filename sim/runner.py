@@ -1,0 +1,372 @@
+"""The closed loop of Algorithm 1: agents, channel, plants, landing, summary.
+
+Each sampling step ``t_k = k dt``:
+
+1. after the negotiation, each quadcopter's reference is the boat's measured platform position;
+2. the agents run steps (a)-(d) of Algorithm 1 (:meth:`sim.agent.Agent.step`):
+
+   - ``mode = "sequential"`` (Remark 2, default): agents in index order; a message sent by agent
+     ``i`` at ``t_k`` reaches the agents ``j > i`` before they solve at ``t_k`` and the agents
+     ``j < i`` at ``t_{k+1}``;
+   - ``mode = "parallel"``: every agent solves with its theta at ``t_k``; the messages sent at
+     ``t_k`` are delivered at ``t_{k+1}`` and applied in ascending ``(step, sender)`` order, a
+     message older than the agent's own update being ignored, so after a step in which several
+     agents updated every agent holds the highest-index sender's theta;
+
+3. rendezvous is reached when every agent meets its stopping condition at the same step; the
+   negotiation then ends (no more updates or messages);
+4. each plant integrates over ``[t_k, t_{k+1})`` under its input and disturbance;
+5. touchdown: the first sample at which a quadcopter's height is within
+   ``landing_tolerance`` of the platform; it has landed if its xy lies on the platform (a square
+   of side ``platform_size`` centred on the first boat, rotated by the boat's heading). The run
+   ends at touchdown or at ``duration``.
+
+The periodic baseline (every agent broadcasts theta and its predicted outputs every step) is
+counted over the negotiation steps of the same run.
+"""
+
+from __future__ import annotations
+
+import datetime
+import logging
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ltv_mpc.models.base import FloatArray, Model
+from sim import results
+from sim.agent import Agent, AgentReport, Observation, build_controller, make_model
+from sim.channel import Channel, Message, PeriodicBaseline
+from sim.disturbances import AgentDisturbance, Gust, Term, Wind
+from sim.plant import plant_step
+from sim.rendezvous import ThetaSet, initial_theta, on_platform
+from sim.scenario import AgentSpec, Scenario, dumps
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, kw_only=True)
+class StepInfo:
+    """Passed to ``on_step`` after every step."""
+
+    k: int
+    t: float
+    steps_total: int
+    negotiating: bool
+    reports: tuple[AgentReport, ...]
+    messages: tuple[Message, ...]
+
+
+@dataclass(frozen=True, kw_only=True)
+class RunResult:
+    """The outcome of :func:`run_scenario`.
+
+    Attributes
+    ----------
+    scenario
+        The scenario as run (solver and terminal overrides applied).
+    summary
+        The summary (also ``summary.json``).
+    arrays
+        The arrays of :class:`sim.results.Trace` (also ``trajectories.npz``).
+    messages
+        Every message sent, in order.
+    out_dir
+        Where the outputs were written, or ``None``.
+    """
+
+    scenario: Scenario
+    summary: dict[str, Any]
+    arrays: dict[str, np.ndarray]
+    messages: tuple[Message, ...]
+    out_dir: Path | None
+
+
+def initial_state(model: Model, spec: AgentSpec) -> FloatArray:
+    """The agent's state at ``t0`` from its position, velocity and yaw."""
+    x = np.zeros(model.nx)
+    if model.kind == "quadcopter":
+        x[0:3] = spec.position
+        x[3:6] = spec.velocity
+        x[8] = spec.yaw
+    else:
+        x[0:2] = spec.position[:2]
+        x[2] = spec.yaw
+        x[3:5] = spec.velocity[:2]
+    return x
+
+
+def build_disturbances(scenario: Scenario, models: list[Model]) -> list[AgentDisturbance]:
+    """Each agent's disturbance from the scenario's winds and gusts."""
+    terms: list[list[Term]] = [[] for _ in models]
+    for w in scenario.winds:
+        terms[w.agent].append(Wind(start=w.start, stop=w.stop, acceleration=w.acceleration))
+    for g in scenario.gusts:
+        terms[g.agent].append(Gust(start=g.start, stop=g.stop, std=g.std, tau=g.tau,
+                                   seed=g.seed))
+    return [AgentDisturbance(m.kind, m.nx, tuple(t)) for m, t in zip(models, terms,
+                                                                      strict=True)]
+
+
+def constraint_violation(model: Model, X: FloatArray, U: FloatArray) -> float:
+    """Largest violation of the state and input constraints along a trajectory (their units)."""
+    worst = 0.0
+    if len(X):
+        worst = max(worst, float(np.max(np.maximum(X - model.x_upper, model.x_lower - X))))
+        for c in model.norm_constraints:
+            worst = max(worst, float(np.max(np.linalg.norm(X[:, list(c.indices)], axis=1)
+                                            - c.bound)))
+    if len(U):
+        worst = max(worst, float(np.max(np.maximum(U - model.u_upper, model.u_lower - U))))
+    return max(worst, 0.0)
+
+
+def default_out_dir(name: str) -> Path:
+    """``runs/<name>-<timestamp>/``."""
+    stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+    return Path("runs") / f"{name}-{stamp}"
+
+
+def run_scenario(scenario: Scenario, *, solver: str | None = None, terminal: str | None = None,
+                 out_dir: str | Path | None = None, progress: bool = False,
+                 on_step: Callable[[StepInfo], None] | None = None) -> RunResult:
+    """Run Algorithm 1 in closed loop.
+
+    Parameters
+    ----------
+    scenario
+        What to run.
+    solver, terminal
+        Overrides of the scenario's solver and terminal mode.
+    out_dir
+        Directory to write ``scenario.toml``, ``steps.jsonl`` (as the run goes),
+        ``trajectories.npz`` and ``summary.json`` into; ``None`` writes nothing.
+    progress
+        Show a tqdm progress bar on stderr when it is a terminal (silent otherwise, and when
+        tqdm is not installed).
+    on_step
+        Called with a :class:`StepInfo` after every step.
+
+    Returns
+    -------
+    RunResult
+    """
+    changes = {k: v for k, v in (("solver", solver), ("terminal", terminal)) if v is not None}
+    if changes:
+        scenario = scenario.replace(**changes)
+    s = scenario
+    models = [make_model(a.kind) for a in s.agents]
+    theta_set = ThetaSet(platform_height=s.platform_height, box=s.theta_box)
+    states = [initial_state(m, a) for m, a in zip(models, s.agents, strict=True)]
+    theta0 = initial_theta([m.C @ x for m, x in zip(models, states, strict=True)],
+                           [a.weight for a in s.agents], theta_set)
+    agents = [Agent(i, build_controller(m, horizon=s.horizon, dt=s.dt, Q=a.Q_diagonal,
+                                        R=a.R_diagonal, terminal=s.terminal, solver=s.solver),
+                    theta0, eta=s.eta, epsilon=s.epsilon, theta_set=theta_set,
+                    alpha_policy=s.alpha_policy)
+              for i, (m, a) in enumerate(zip(models, s.agents, strict=True))]
+    disturbances = build_disturbances(s, models)
+    channel = Channel(len(agents), s.network)
+    min_delay = 0 if s.mode == "sequential" else 1
+    boats = [i for i, m in enumerate(models) if m.kind == "boat"]
+    quads = [i for i, m in enumerate(models) if m.kind == "quadcopter"]
+    n_steps = round(s.duration / s.dt)
+
+    out = Path(out_dir) if out_dir is not None else None
+    writer = None
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "scenario.toml").write_text(dumps(s), encoding="utf-8")
+        writer = results.StepWriter(out / "steps.jsonl")
+    trace = results.Trace([m.kind for m in models])
+    bar = _progress_bar(n_steps, s.name) if progress else None
+
+    negotiating = True
+    negotiation_steps = 0
+    rendezvous_k: int | None = None
+    touchdown: dict[str, Any] | None = None
+    theta_negotiated = theta0.copy()
+    k = 0
+    try:
+        for k in range(n_steps):
+            t = round(k * s.dt, 9)
+            target = None
+            if not negotiating and boats:
+                b = states[boats[0]]
+                target = np.array([b[0], b[1], s.platform_height])
+            sent, reports, inputs = _agents_step(agents, channel, states, k, t, target, quads,
+                                                 s.mode, min_delay)
+            step_negotiating = negotiating
+            if negotiating:
+                negotiation_steps += 1
+                if all(r.stop_met for r in reports):
+                    negotiating = False
+                    rendezvous_k = k
+                    theta_negotiated = agents[0].theta.copy()
+                    for agent in agents:
+                        agent.end_negotiation()
+            w_k = [d(np.array([t]))[0] for d in disturbances]
+            trace.add(t, step_negotiating, states, inputs, reports, w_k)
+            if writer is not None:
+                writer.write(results.step_record(k, t, step_negotiating, states, inputs,
+                                                 reports, sent))
+            states = [plant_step(m, x, u, t, s.dt, d, substeps=s.substeps,
+                                 integrator=s.integrator)
+                      for m, x, u, d in zip(models, states, inputs, disturbances, strict=True)]
+            if on_step is not None:
+                on_step(StepInfo(k=k, t=t, steps_total=n_steps, negotiating=step_negotiating,
+                                 reports=tuple(reports), messages=tuple(sent)))
+            if bar is not None:
+                bar.update(1)
+            touchdown = _touchdown(s, models, states, quads, boats, round(t + s.dt, 9))
+            if touchdown is not None:
+                break
+    finally:
+        if writer is not None:
+            writer.close()
+        if bar is not None:
+            bar.close()
+    if negotiating:
+        theta_negotiated = agents[0].theta.copy()
+    final_t = round((k + 1) * s.dt, 9)
+    winds = [(w.agent, w.start, w.stop, np.asarray(w.acceleration)) for w in s.winds]
+    arrays = trace.arrays(final_t, states, channel.log, winds,
+                          [a.alpha_bar for a in agents])
+    baseline = PeriodicBaseline(n_agents=len(agents), horizon_steps=agents[0].mpc.N,
+                                steps=negotiation_steps)
+    summary = summarize(s, arrays, models, agents, channel, baseline, theta0, theta_negotiated,
+                        rendezvous_k, touchdown)
+    if out is not None:
+        results.save_arrays(out / "trajectories.npz", arrays)
+        results.write_summary(out / "summary.json", summary)
+    return RunResult(scenario=s, summary=summary, arrays=arrays,
+                     messages=tuple(channel.log), out_dir=out)
+
+
+def _agents_step(agents: list[Agent], channel: Channel, states: list[FloatArray], k: int,
+                 t: float, target: FloatArray | None, quads: list[int], mode: str,
+                 min_delay: int) -> tuple[list[Message], list[AgentReport], list[FloatArray]]:
+    sent: list[Message] = []
+    inputs: list[FloatArray] = []
+    reports: list[AgentReport] = []
+    inboxes = ([channel.deliver(i, k) for i in range(len(agents))] if mode == "parallel"
+               else None)
+    for i, agent in enumerate(agents):
+        inbox = inboxes[i] if inboxes is not None else channel.deliver(i, k)
+        obs = Observation(step=k, t=t, x=states[i],
+                          landing_target=target if i in quads else None)
+        u, outbox = agent.step(obs, inbox)
+        for message in outbox:
+            channel.send(message, min_delay=min_delay)
+            sent.append(message)
+        assert agent.last_report is not None
+        reports.append(agent.last_report)
+        inputs.append(u)
+    return sent, reports, inputs
+
+
+def _touchdown(s: Scenario, models: list[Model], states: list[FloatArray], quads: list[int],
+               boats: list[int], t: float) -> dict[str, Any] | None:
+    for q in quads:
+        xq = states[q]
+        if xq[2] - s.platform_height > s.landing_tolerance:
+            continue
+        if not boats:
+            return {"time": t, "agent": q, "landed": False, "offset_xy": None}
+        b = states[boats[0]]
+        offset = float(np.linalg.norm(xq[:2] - b[:2]))
+        landed = on_platform(xq[:2], b[:2], float(b[2]), s.platform_size)
+        return {"time": t, "agent": q, "landed": landed, "offset_xy": offset,
+                "quad_xy": xq[:2].tolist(), "boat_xy": b[:2].tolist()}
+    return None
+
+
+def _stats(values: np.ndarray) -> dict[str, float]:
+    v = values[np.isfinite(values)]
+    if v.size == 0:
+        return {"median": float("nan"), "p99": float("nan"), "max": float("nan")}
+    return {"median": float(np.median(v)), "p99": float(np.percentile(v, 99)),
+            "max": float(np.max(v))}
+
+
+def summarize(s: Scenario, arrays: dict[str, np.ndarray], models: list[Model],
+              agents: list[Agent], channel: Channel, baseline: PeriodicBaseline,
+              theta0: FloatArray, theta_final: FloatArray, rendezvous_k: int | None,
+              touchdown: dict[str, Any] | None) -> dict[str, Any]:
+    """The run summary written to ``summary.json``.
+
+    ``step_ms`` is the wall time of all agents' Algorithm-1 work in one step (the sum of their
+    ``agent`` timings) over the steps after the first; ``first_step_ms`` is the cold start.
+    """
+    M = len(agents)
+    K = len(arrays["t"]) - 1
+    usable = all(bool(np.all(np.isin(arrays[f"agent{i}_status"],
+                                     ("solved", "solved_inaccurate")))) for i in range(M))
+    fallback = int(sum(np.sum(arrays[f"agent{i}_fallback"]) for i in range(M)))
+    terminal_violated = int(sum(np.sum(~arrays[f"agent{i}_hard_satisfied"]) for i in range(M)))
+    step_ms = np.sum([arrays[f"agent{i}_timing_agent"] for i in range(M)], axis=0)
+    violation = max(constraint_violation(m, arrays[f"agent{i}_x"], arrays[f"agent{i}_u"])
+                    for i, m in enumerate(models))
+    messages = channel.counters.sent
+    agent_rows = []
+    for i, (m, agent) in enumerate(zip(models, agents, strict=True)):
+        x_final = arrays[f"agent{i}_x"][-1]
+        agent_rows.append({
+            "kind": m.kind, "final_output": (m.C @ x_final).tolist(),
+            "alpha_bar": agent.alpha_bar, "alpha_final": float(arrays[f"agent{i}_alpha"][-1]),
+            "alpha_max": float(np.max(arrays[f"agent{i}_alpha"])),
+            "alpha_exceeds_steps": int(np.sum(arrays[f"agent{i}_alpha_exceeds"])),
+            "theta_updates": int(np.sum(arrays[f"agent{i}_updated"])),
+            "terminal_violated_steps": int(np.sum(~arrays[f"agent{i}_hard_satisfied"])),
+            "max_terminal_miss": float(np.max(arrays[f"agent{i}_terminal_miss"])),
+            "step_ms": _stats(arrays[f"agent{i}_timing_agent"][1:]),
+            "solve_ms": _stats(arrays[f"agent{i}_timing_solve"][1:]),
+            "trigger_ms": _stats(arrays[f"agent{i}_timing_trigger"][1:]),
+        })
+    msg_theta = arrays["msg_theta"]
+    path_length = float(np.sum(np.linalg.norm(np.diff(np.vstack([theta0, msg_theta]), axis=0),
+                                              axis=1))) if len(msg_theta) else 0.0
+    return {
+        "scenario": s.name,
+        "terminal": s.terminal, "solver": s.solver, "mode": s.mode,
+        "alpha_policy": s.alpha_policy,
+        "rendezvous": rendezvous_k is not None,
+        "rendezvous_time": None if rendezvous_k is None else round(rendezvous_k * s.dt, 9),
+        "touchdown": touchdown is not None,
+        "touchdown_time": None if touchdown is None else touchdown["time"],
+        "landed": bool(touchdown is not None and touchdown["landed"]),
+        "landing_offset_xy": None if touchdown is None else touchdown["offset_xy"],
+        "steps": K,
+        "negotiation_steps": baseline.steps,
+        "theta_initial": theta0.tolist(),
+        "theta_final": np.asarray(theta_final).tolist(),
+        "theta_displacement": float(np.linalg.norm(np.asarray(theta_final) - theta0)),
+        "theta_path_length": path_length,
+        "theta_updates": int(len(msg_theta)),
+        "messages_sent": messages,
+        "messages_periodic": baseline.messages,
+        "message_ratio": messages / baseline.messages if baseline.messages else None,
+        "floats_sent": channel.counters.floats_sent,
+        "floats_periodic": baseline.floats,
+        "feasible_all_steps": bool(usable and fallback == 0),
+        "terminal_violated_steps": terminal_violated,
+        "fallback_steps": fallback,
+        "max_constraint_violation": violation,
+        "step_ms": _stats(step_ms[1:]),
+        "first_step_ms": float(step_ms[0]) if len(step_ms) else None,
+        "agents": agent_rows,
+    }
+
+
+def _progress_bar(total: int, name: str) -> Any:
+    if not sys.stderr.isatty():
+        return None
+    try:
+        from tqdm import tqdm
+    except ImportError:  # tqdm is optional: no bar without it
+        return None
+    return tqdm(total=total, desc=name, unit="step", leave=False, file=sys.stderr)

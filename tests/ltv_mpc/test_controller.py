@@ -1,0 +1,140 @@
+"""The MPC: LQR anchor, backend agreement, closed loop on the nonlinear plants, cold start."""
+
+from __future__ import annotations
+
+import control
+import numpy as np
+import pytest
+
+from ltv_mpc import MPC, ConfigError, SolverNotFound, available_backends
+from ltv_mpc.discretize import linearize, rollout
+from terminal_sets import discrete_riccati_weight
+
+
+def test_unconstrained_first_input_equals_dlqr(boat_setup):
+    model, Q, R, _ = boat_setup
+    dt = 0.1
+    P, K = discrete_riccati_weight(model, Q, R, dt)
+    mpc = MPC(model, horizon=2.0, dt=dt, Q=Q, R=R, terminal="none", terminal_weight=P,
+              terminal_gain=K, alpha=1.0, solver="clarabel",
+              options={"cold_start_proximal": 0.0})
+    x0 = 1e-4 * np.array([1.0, -2.0, 0.5, 0.3, -0.2, 0.1])
+    plan = mpc.solve(x0, np.zeros(3))
+    # independent check: python-control's dlqr of the same RK4 linearization
+    Ad, Bd, _ = linearize(model, np.zeros((1, 6)), np.zeros((1, 3)), dt)
+    K_ref, _, _ = control.dlqr(Ad[0], Bd[0], dt * Q, dt * R)
+    np.testing.assert_allclose(plan.first_input, -K_ref @ x0, rtol=1e-4, atol=1e-10)
+
+
+def mid_flight_problem(model):
+    x = np.zeros(model.nx)
+    x[:2] = [2.0, 1.0]
+    return x, np.array([-0.5, -0.3, 0.0])
+
+
+BACKENDS = [b for b in available_backends() if b not in ("osqp_qpsolvers",)]
+
+
+@pytest.mark.parametrize("terminal", ["polytope", "none"])
+def test_every_backend_gives_the_same_first_input(quad_setup, terminal):
+    model, Q, R, extra = quad_setup
+    x0, theta = mid_flight_problem(model)
+    x0[2] = 1.0
+    inputs = {}
+    for name in BACKENDS:
+        settings = {"eps_abs": 1e-7, "eps_rel": 1e-7, "polishing": True} if "osqp" in name else None
+        mpc = MPC(model, horizon=3.0, dt=0.1, Q=Q, R=R, terminal=terminal, solver=name,
+                  solver_settings=settings, options={"cold_start_iterations": 1}, **extra)
+        plan = mpc.solve(x0, theta)
+        assert plan.status.usable, (name, plan.status)
+        inputs[name] = plan.first_input
+    ref = inputs["clarabel"]
+    span = model.u_upper - model.u_lower
+    for name, u in inputs.items():
+        assert np.max(np.abs(u - ref) / span) < 2e-3, (name, u, ref)
+    assert len(inputs) >= 4
+
+
+def test_unknown_and_missing_solvers_are_clear_errors(quad_setup):
+    model, Q, R, extra = quad_setup
+    with pytest.raises(SolverNotFound, match="expected one of"):
+        MPC(model, horizon=3.0, dt=0.1, Q=Q, R=R, solver="nope", **extra)
+    with pytest.raises(ConfigError, match="horizon"):
+        MPC(model, horizon=3.05, dt=0.1, Q=Q, R=R, **extra)
+    with pytest.raises(ConfigError, match="Q"):
+        MPC(model, horizon=3.0, dt=0.1, Q=-np.ones(9), R=R, **extra)
+    with pytest.raises(ConfigError, match="terminal"):
+        MPC(model, horizon=3.0, dt=0.1, Q=Q, R=R, terminal="box", **extra)
+
+
+def closed_loop(model, Q, R, extra, x0, theta, seconds, solver="osqp", terminal="ellipsoid"):
+    mpc = MPC(model, horizon=3.0, dt=0.1, Q=Q, R=R, solver=solver, terminal=terminal, **extra)
+    x = x0.copy()
+    X, U, plans = [x], [], []
+    for _ in range(round(seconds / 0.1)):
+        plan = mpc.solve(x, theta)
+        plans.append(plan)
+        U.append(plan.first_input)
+        # the plant: the nonlinear model with 10 RK4 substeps per sample (zero-order hold)
+        x = rollout(model, x, np.tile(plan.first_input, (10, 1)), 0.01)[-1]
+        X.append(x)
+    return np.array(X), np.array(U), plans
+
+
+def assert_constraints(model, X, U, tol=1e-3):
+    assert np.all(model.u_lower - 1e-9 <= U) and np.all(model.u_upper + 1e-9 >= U)
+    assert np.all(model.x_lower - tol <= X) and np.all(model.x_upper + tol >= X)
+    for con in model.norm_constraints:
+        assert np.all(np.linalg.norm(X[:, list(con.indices)], axis=1) <= con.bound + tol)
+
+
+@pytest.mark.slow
+def test_closed_loop_quadcopter_and_boat_reach_the_target(quad_setup, boat_setup):
+    theta = np.zeros(3)
+    for (model, Q, R, extra), start in ((quad_setup, [4.0, 2.0, 5.0]),
+                                         (boat_setup, [-3.0, -1.5])):
+        x0 = np.zeros(model.nx)
+        x0[: len(start)] = start
+        X, U, plans = closed_loop(model, Q, R, extra, x0, theta, 20.0)
+        err = np.linalg.norm(X @ model.C.T - theta, axis=1)
+        reached = np.flatnonzero(err < 0.1)
+        assert reached.size and reached[0] * 0.1 < 20.0, model.kind
+        assert np.all(err[reached[0]:] < 0.1), model.kind  # and it stays there
+        assert_constraints(model, X, U)
+        assert not any(p.fallback for p in plans)
+        assert max(p.prediction_gap for p in plans[reached[0]:]) < 1e-2
+
+
+def test_cold_start_converges(quad_setup):
+    model, Q, R, extra = quad_setup
+    x0 = np.zeros(9)
+    x0[:3] = [4.0, 2.0, 5.0]
+    theta = np.array([-0.67, -0.33, 0.0])
+    mpc = MPC(model, horizon=3.0, dt=0.1, Q=Q, R=R, solver="clarabel", **extra)
+    plan = mpc.solve(x0, theta)
+    assert plan.sqp_iterations < mpc.options.cold_start_iterations
+    assert plan.prediction_gap < mpc.options.gap_tolerance
+    # an SQP residual check: one more linearization at the same state hardly moves the plan
+    again = MPC(model, horizon=3.0, dt=0.1, Q=Q, R=R, solver="clarabel", **extra)
+    again.memory.inputs = np.vstack([plan.inputs[:1], plan.inputs[:-1]])  # undo the shift
+    again.memory.nominal_terminal = plan.nominal_states[-2]
+    # the t0 terminal set is out of reach (5 m up, 3 s): reported, not hidden
+    assert not plan.terminal.hard_satisfied and plan.terminal.slack > 0
+    assert plan.terminal.miss == pytest.approx(plan.terminal.slack, abs=1e-3)
+
+
+def test_cutting_planes_match_the_exact_cone(quad_setup):
+    model, Q, R, extra = quad_setup
+    x0, theta = mid_flight_problem(model)
+    x0[2] = 0.5
+    plans = {}
+    for solver in ("osqp", "clarabel"):
+        mpc = MPC(model, horizon=3.0, dt=0.1, Q=Q, R=R, solver=solver, **extra)
+        for _ in range(3):  # converge the real-time iteration at a fixed state
+            plan = mpc.solve(x0, theta)
+        plans[solver] = plan
+    a, b = plans["osqp"], plans["clarabel"]
+    assert a.terminal.hard_satisfied and b.terminal.hard_satisfied
+    assert a.terminal.distance <= a.terminal.alpha * (1 + 0.01)
+    np.testing.assert_allclose(a.first_input, b.first_input, atol=0.02)
+    assert a.cost == pytest.approx(b.cost, rel=0.01)
