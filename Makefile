@@ -5,14 +5,14 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 export MPLBACKEND := Agg
 
-.PHONY: demo test bench lint typecheck notebooks docs-figures clean
+.PHONY: demo test bench lint typecheck notebooks clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
 $(STAMP): pyproject.toml | $(BIN)/python
-	$(BIN)/python -m pip install --quiet -e ".[dev,solvers,baseline,notebooks]"
+	$(BIN)/python -m pip install --quiet -e ".[dev,solvers,baseline]"
 	touch $(STAMP)
 
 demo: $(STAMP)
@@ -34,10 +34,8 @@ bench: $(STAMP)
 	$(BIN)/ltv-mpc bench --json runs/bench/bench.json --out runs/bench
 
 notebooks: $(STAMP)
+	$(BIN)/python -m pip install --quiet -e ".[notebooks]"
 	$(BIN)/jupyter lab notebooks
-
-docs-figures: $(STAMP)
-	$(BIN)/python tools/docs_figures.py docs
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .mypy_cache .ruff_cache

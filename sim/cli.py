@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from ltv_mpc.errors import LtvMpcError
@@ -96,11 +96,16 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _delegate(command: str, rest: list[str]) -> int:
+    run: Callable[[list[str]], int]
     try:
         if command == "terminal":
-            from terminal_sets.report import terminal_command as run
+            from terminal_sets.report import terminal_command
+
+            run = terminal_command
         else:
-            from benchmarks.bench import bench_command as run
+            from benchmarks.bench import bench_command
+
+            run = bench_command
     except ImportError as exc:
         print(f"{PROG}: error: '{command}' is not available: {exc}", file=sys.stderr)
         return 2

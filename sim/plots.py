@@ -20,10 +20,10 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from sim.results import LoadedRun, load_run  # noqa: E402
+from sim.results import LoadedRun, load_run
 
 COLOURS = {"quadcopter": "tab:blue", "boat": "tab:orange"}
 FILES = ("topview.png", "perspective.png", "theta.png", "alpha.png", "messages.png")

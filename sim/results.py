@@ -198,7 +198,7 @@ class Trace:
 
 def save_arrays(path: Path, arrays: dict[str, np.ndarray]) -> None:
     """Save the arrays with :func:`numpy.savez` (no object arrays, so no pickle)."""
-    np.savez(path, **arrays)
+    np.savez(path, **arrays)  # type: ignore[arg-type]
 
 
 def write_summary(path: Path, summary: dict[str, Any]) -> None:

@@ -204,8 +204,10 @@ def _validate(s: Scenario) -> None:
     if abs(total - 1.0) > 1e-3:
         raise _fail("agent[].weight", [a.weight for a in s.agents],
                     f"weights with (1/M) sum c_i = 1 (sum = {len(s.agents)})")
-    for kind, specs in (("wind", s.winds), ("gust", s.gusts)):
-        for j, w in enumerate(specs):
+    specs: tuple[tuple[str, tuple[WindSpec | GustSpec, ...]], ...] = (
+        ("wind", s.winds), ("gust", s.gusts))
+    for kind, items in specs:
+        for j, w in enumerate(items):
             key = f"{kind}[{j}]"
             if not (isinstance(w.agent, int) and 0 <= w.agent < len(s.agents)):
                 raise _fail(f"{key}.agent", w.agent, f"an agent index in 0..{len(s.agents) - 1}")

@@ -1,0 +1,121 @@
+"""Closed-loop runs of the built-in scenarios: rendezvous, landing, messages, feasibility."""
+
+import numpy as np
+import pytest
+
+from sim.analysis import drift, max_theta_excursion
+from sim.results import load_run
+from sim.runner import run_scenario
+from sim.scenario import builtin
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs")
+    result = {name: run_scenario(builtin(name), out_dir=out / name)
+              for name in ("nominal", "wind", "wind-no-terminal")}
+    result["wind-capped"] = run_scenario(builtin("wind").replace(alpha_policy="capped"))
+    return result
+
+
+@pytest.mark.parametrize("name", ["nominal", "wind", "wind-no-terminal"])
+def test_rendezvous_and_landing(runs, name):
+    s = runs[name].summary
+    assert s["rendezvous"] and s["landed"]
+    assert s["touchdown_time"] >= s["rendezvous_time"]
+    assert s["landing_offset_xy"] < 0.1
+    assert s["max_constraint_violation"] < 1e-2
+    np.testing.assert_allclose(s["theta_initial"], [-2 / 3, -1 / 3, 0.0], atol=1e-9)
+    # the boat holds the rendezvous point, the quadcopter sits on its platform
+    quad, boat = (np.array(a["final_output"]) for a in s["agents"])
+    assert np.linalg.norm(boat[:2] - np.array(s["theta_final"])[:2]) < 0.1
+    assert abs(quad[2]) <= 0.05
+
+
+def test_nominal_uses_far_fewer_messages_than_periodic(runs):
+    s = runs["nominal"].summary
+    assert s["messages_sent"] <= 4
+    assert s["messages_periodic"] >= 10 * max(s["messages_sent"], 1)
+    assert s["theta_updates"] == s["messages_sent"]
+
+
+def test_wind_drifts_the_quadcopter_and_renegotiates_theta(runs):
+    nominal = runs["nominal"].arrays
+    for name in ("wind", "wind-no-terminal"):
+        r = runs[name]
+        assert drift(r.arrays, nominal) > 3.0
+        assert r.summary["theta_updates"] >= 5
+        assert r.summary["messages_sent"] < r.summary["messages_periodic"] / 3
+
+
+def test_wind_with_terminal_constraints_solves_every_step(runs):
+    s = runs["wind"].summary
+    assert s["feasible_all_steps"] and s["fallback_steps"] == 0
+    a = runs["wind"].arrays
+    assert set(np.unique(a["agent0_status"])) <= {"solved", "solved_inaccurate"}
+    # the terminal-constraint status is recorded per step; the hard constraint holds on most
+    hard = a["agent0_hard_satisfied"]
+    assert hard.shape == a["agent0_alpha"].shape
+    assert hard.mean() > 0.8
+    assert s["terminal_violated_steps"] == int(np.sum(~hard) + np.sum(~a["agent1_hard_satisfied"]))
+
+
+def test_terminal_constraints_keep_theta_updates_smaller(runs):
+    """The paper: without terminal constraints the theta updates are larger.
+
+    With the literal Lemma 2, alpha grows by ||H_x delta theta||_P with every update (to ~50
+    alpha_bar), so the terminal set soon stops binding and the two runs differ mainly in how far
+    the prediction misses theta (V_o); with alpha capped at alpha_bar, terminal constraints also
+    halve the number of updates.
+    """
+    with_tc = runs["wind"].arrays
+    without = runs["wind-no-terminal"].arrays
+    assert np.nanmax(without["agent0_V_o"]) > 1.5 * np.nanmax(with_tc["agent0_V_o"])
+    assert runs["wind-no-terminal"].summary["theta_updates"] >= runs["wind"].summary[
+        "theta_updates"]
+    capped = runs["wind-capped"].summary
+    assert capped["agents"][0]["alpha_max"] <= capped["agents"][0]["alpha_bar"] + 1e-12
+    assert 1.5 * capped["theta_updates"] < runs["wind-no-terminal"].summary["theta_updates"]
+
+
+def test_lemma2_alpha_is_recorded_and_flagged(runs):
+    a = runs["wind"].arrays
+    alpha = a["agent0_alpha"]
+    assert np.all(np.diff(alpha) >= -1e-12)  # lemma 2 only grows alpha
+    assert np.array_equal(a["agent0_alpha_exceeds"], alpha > float(a["agent0_alpha_bar"]))
+    assert a["agent0_alpha_exceeds"].any()
+
+
+def test_sequential_messages_reach_the_other_agent_in_the_same_step(runs):
+    a = runs["wind"].arrays
+    for k, sender, theta in zip(a["msg_step"], a["msg_sender"], a["msg_theta"], strict=True):
+        if sender == 0:
+            np.testing.assert_allclose(a["agent1_theta"][k], theta)
+
+
+def test_run_directory_is_loadable(runs):
+    out = runs["wind"].out_dir
+    run = load_run(out)
+    assert len(run.steps) == run.summary["steps"]
+    assert run.arrays["agent0_x"].shape == (run.summary["steps"] + 1, 9)
+    assert run.arrays["msg_theta"].shape == (run.summary["messages_sent"], 3)
+    assert sum(len(s["messages"]) for s in run.steps) == run.summary["messages_sent"]
+    for key in ("scenario", "rendezvous", "rendezvous_time", "landed", "landing_offset_xy",
+                "steps", "theta_initial", "theta_final", "theta_updates", "messages_sent",
+                "messages_periodic", "feasible_all_steps", "terminal_violated_steps",
+                "fallback_steps", "max_constraint_violation", "step_ms", "agents"):
+        assert key in run.summary
+    assert set(run.summary["step_ms"]) == {"median", "p99", "max"}
+    assert max_theta_excursion(run.arrays, run.summary["theta_initial"]) > 0.2
+
+
+def test_parallel_mode_keeps_the_agents_in_agreement():
+    r = run_scenario(builtin("wind").replace(mode="parallel", duration=12.0))
+    a = r.arrays
+    assert r.summary["rendezvous"] and r.summary["landed"]
+    # one step after any message, both agents hold the same theta
+    for k in np.unique(a["msg_step"]):
+        if k + 1 < len(a["agent0_theta"]):
+            np.testing.assert_allclose(a["agent0_theta"][k + 1], a["agent1_theta"][k + 1])
