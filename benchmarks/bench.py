@@ -1,0 +1,624 @@
+"""Timing benchmark of the warm-started closed loop: ``ltv-mpc bench``.
+
+Three measurements, all in one run so that every ratio compares numbers from the same machine
+state:
+
+scenario loop
+    The scenario's multi-agent closed loop (Algorithm 1, :func:`sim.runner.run_scenario`) once
+    per QP backend; every controller step of every agent is timed, split into ``linearize``,
+    ``assemble``, ``solve`` and ``trigger``, and ``step`` (the agent's whole step).
+single-agent loop
+    Each vehicle alone from the scenario's initial state toward the fixed ``theta(t0)`` on the
+    undisturbed RK4 plant (:func:`benchmarks.baselines.closed_loop`), run by every backend and
+    by the baselines (IPOPT NMPC, qpmpc + DAQP). Speed-ups (ratio of medians) and closed-loop
+    cost gaps are computed in this loop only, so that they compare like with like.
+scaling
+    The single-agent quadcopter loop for several horizons ``N`` (horizon ``N * dt``).
+
+Statistics exclude each loop's first step (the cold start, reported as ``first_step_ms``).
+The closed-loop cost is the paper's eq. 5 stage cost accumulated on the actual trajectory,
+``sum_k dt (||x_k - x_bar_k||_Q^2 + ||u_k - u_bar_k||_R^2)`` with ``x_bar_k`` from the theta
+the agent used at step ``k``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import platform
+import time
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from benchmarks.baselines import (
+    BaselineController,
+    BaselinePlan,
+    IpoptNMPC,
+    QpmpcLTV,
+    baseline_available,
+    closed_loop,
+)
+from ltv_mpc import MPC, available_backends
+from ltv_mpc.errors import ConfigError
+from ltv_mpc.models.base import FloatArray, Model
+
+logger = logging.getLogger(__name__)
+
+PROG = "ltv-mpc bench"
+DEFAULT_HORIZONS = (10, 20, 30, 50, 80)
+QUICK_HORIZONS = (10, 30)
+CORE_BACKENDS = ("osqp", "osqp_fresh", "clarabel")
+#: The stricter per-step budget, in milliseconds (the sampling period is the other deadline).
+BUDGET_MS = 10.0
+PHASES = ("linearize", "assemble", "solve", "trigger")
+VERSIONED = ("numpy", "scipy", "osqp", "clarabel", "qpsolvers", "casadi", "qpmpc", "daqp")
+
+
+# -- statistics and cost ----------------------------------------------------------------------
+def step_stats(values: ArrayLike) -> dict[str, float]:
+    """Median, 90th, 99th percentile and maximum of the finite values (``nan`` if none)."""
+    v = np.asarray(values, dtype=float).ravel()
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return {k: float("nan") for k in ("median", "p90", "p99", "max")}
+    return {"median": float(np.median(v)), "p90": float(np.percentile(v, 90)),
+            "p99": float(np.percentile(v, 99)), "max": float(np.max(v))}
+
+
+def closed_loop_cost(model: Model, X: ArrayLike, U: ArrayLike, thetas: ArrayLike,
+                     Q: ArrayLike, R: ArrayLike, dt: float) -> float:
+    """The eq. 5 stage cost accumulated on an actual trajectory.
+
+    .. math::
+
+        J = \\sum_{k=0}^{K-1} \\delta \\left(\\|x_k - \\bar x_k\\|_Q^2
+            + \\|u_k - \\bar u_k\\|_R^2\\right),
+        \\quad (\\bar x_k, \\bar u_k) = (H_x \\theta_k, H_u \\theta_k).
+
+    Parameters
+    ----------
+    model
+        The vehicle model (for ``steady_state``).
+    X
+        States, shape (K, nx) or (K + 1, nx) (a final state is ignored).
+    U
+        Applied inputs, shape (K, nu).
+    thetas
+        Rendezvous point used at each step, shape (K, 3), or (3,) when fixed.
+    Q, R
+        Weights: diagonals or matrices.
+    dt
+        Sampling period, in seconds.
+    """
+    U = np.atleast_2d(np.asarray(U, dtype=float))
+    K = U.shape[0]
+    X = np.asarray(X, dtype=float)[:K]
+    th = np.asarray(thetas, dtype=float)
+    th = np.broadcast_to(th, (K, 3)) if th.ndim == 1 else th[:K]
+    Qm, Rm = _weight(Q), _weight(R)
+    cost = 0.0
+    for k in range(K):
+        x_bar, u_bar = model.steady_state(th[k])
+        dx, du = X[k] - x_bar, U[k] - u_bar
+        cost += dt * float(dx @ Qm @ dx + du @ Rm @ du)
+    return cost
+
+
+def _weight(W: ArrayLike) -> FloatArray:
+    arr = np.asarray(W, dtype=float)
+    return np.diag(arr) if arr.ndim == 1 else arr
+
+
+def deadline_misses(step_ms: ArrayLike, period_ms: float,
+                    budget_ms: float = BUDGET_MS) -> dict[str, int]:
+    """Steps slower than the sampling period and than the stricter budget."""
+    v = np.asarray(step_ms, dtype=float)
+    return {f"period_{period_ms:g}ms": int(np.sum(v > period_ms)),
+            f"budget_{budget_ms:g}ms": int(np.sum(v > budget_ms))}
+
+
+def machine_info() -> dict[str, Any]:
+    """CPU, cores, Python and the versions of the numerical packages."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    versions: dict[str, str | None] = {}
+    for name in VERSIONED:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = None
+    return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
+            "platform": platform.platform(), "versions": versions}
+
+
+# -- configuration ----------------------------------------------------------------------------
+@dataclass(frozen=True, kw_only=True)
+class BenchConfig:
+    """What one benchmark run measures."""
+
+    scenario: Any
+    backends: tuple[str, ...]
+    horizons: tuple[int, ...]
+    single_steps: int
+    scaling_steps: int
+    baselines: bool = True
+    budget_ms: float = BUDGET_MS
+    boat_baseline: bool = True
+    scaling_backends: tuple[str, ...] = ("osqp", "clarabel")
+
+
+def default_backends(quick: bool) -> tuple[str, ...]:
+    """All installed backends, or the core ones and one qpsolvers backend with ``quick``."""
+    installed = available_backends()
+    extra = [b for b in installed if b not in CORE_BACKENDS]
+    core = tuple(b for b in CORE_BACKENDS if b in installed)
+    if quick:
+        preferred = [b for b in ("piqp", "daqp", "proxqp") if b in extra] or extra
+        return core + tuple(preferred[:1])
+    return core + tuple(extra)
+
+
+# -- measurements -----------------------------------------------------------------------------
+def _agent_record(arrays: dict[str, np.ndarray], i: int, kind: str, backend: str,
+                  model: Model, spec: Any, dt: float, budget_ms: float,
+                  landed: bool | None, loop: str) -> dict[str, Any]:
+    step = arrays[f"agent{i}_timing_agent"]
+    rest = step[1:]
+    cost = closed_loop_cost(model, arrays[f"agent{i}_x"], arrays[f"agent{i}_u"],
+                            arrays[f"agent{i}_theta"], spec.Q_diagonal, spec.R_diagonal, dt)
+    iters = np.asarray(arrays[f"agent{i}_iterations"], dtype=float)
+    return {
+        "agent": kind, "agent_index": i, "backend": backend, "loop": loop,
+        "steps": len(step), "first_step_ms": float(step[0]) if len(step) else None,
+        "step_ms": step_stats(rest),
+        "phases_ms": {p: step_stats(arrays[f"agent{i}_timing_{p}"][1:])["median"]
+                      for p in PHASES},
+        "iterations": {"median": float(np.median(iters)), "max": int(np.max(iters))},
+        "deadline_misses": deadline_misses(rest, 1e3 * dt, budget_ms),
+        "closed_loop_cost": cost, "landed": landed,
+        "speedup": {}, "cost_gap_pct": {},
+        "_samples": rest.tolist(),
+    }
+
+
+def scenario_records(cfg: BenchConfig, backend: str) -> list[dict[str, Any]]:
+    """Time the scenario's closed loop with one backend: one record per agent."""
+    from sim.agent import make_model
+    from sim.runner import run_scenario
+
+    s = cfg.scenario
+    result = run_scenario(s, solver=backend)
+    landed = bool(result.summary["landed"])
+    out = []
+    for i, spec in enumerate(s.agents):
+        model = make_model(spec.kind)
+        out.append(_agent_record(result.arrays, i, spec.kind, backend, model, spec, s.dt,
+                                 cfg.budget_ms, landed, "scenario"))
+    return out
+
+
+class MPCLoopController:
+    """:class:`ltv_mpc.MPC` behind the baselines' ``solve(x0, theta) -> BaselinePlan``.
+
+    The terminal radius is the MPC's ``alpha_bar`` (theta is fixed in this loop).
+    """
+
+    def __init__(self, mpc: MPC) -> None:
+        self.mpc = mpc
+        self.phases: dict[str, list[float]] = {p: [] for p in ("linearize", "assemble",
+                                                                "solve")}
+
+    def reset(self) -> None:
+        """Forget the previous plan and the recorded phases."""
+        self.mpc.reset()
+        for values in self.phases.values():
+            values.clear()
+
+    def solve(self, x0: ArrayLike, theta: ArrayLike) -> BaselinePlan:
+        """One MPC step, its timing split as the baselines'."""
+        t0 = time.perf_counter()
+        plan = self.mpc.solve(x0, theta, alpha=self.mpc.alpha_bar)
+        total = 1e3 * (time.perf_counter() - t0)
+        for p, values in self.phases.items():
+            values.append(float(plan.timing.get(p, float("nan"))))
+        status = str(plan.status.value)
+        return BaselinePlan(first_input=plan.first_input, inputs=plan.inputs,
+                            states=plan.states, status=status,
+                            success=status in ("solved", "solved_inaccurate"),
+                            iterations=int(plan.iterations), slack=0.0,
+                            linearize_ms=float(plan.timing.get("linearize", 0.0)),
+                            solve_ms=float(plan.timing.get("solve", 0.0)), total_ms=total)
+
+
+@dataclass
+class SingleAgentSetup:
+    """One vehicle of the scenario alone, toward the fixed ``theta(t0)``."""
+
+    kind: str
+    model: Model
+    spec: Any
+    x0: FloatArray
+    theta: FloatArray
+    mpcs: dict[tuple[str, int], MPC] = field(default_factory=dict)
+
+
+def single_agent_setups(scenario: Any) -> list[SingleAgentSetup]:
+    """The single-agent loops of the scenario's agents (one per vehicle kind)."""
+    from sim.agent import make_model
+    from sim.rendezvous import ThetaSet, initial_theta
+    from sim.runner import initial_state
+
+    models = [make_model(a.kind) for a in scenario.agents]
+    states = [initial_state(m, a) for m, a in zip(models, scenario.agents, strict=True)]
+    theta_set = ThetaSet(platform_height=scenario.platform_height, box=scenario.theta_box)
+    theta0 = initial_theta([m.C @ x for m, x in zip(models, states, strict=True)],
+                           [a.weight for a in scenario.agents], theta_set)
+    seen: set[str] = set()
+    out = []
+    for m, a, x in zip(models, scenario.agents, states, strict=True):
+        if a.kind in seen:
+            continue
+        seen.add(a.kind)
+        out.append(SingleAgentSetup(kind=a.kind, model=m, spec=a, x0=x, theta=theta0))
+    return out
+
+
+def _mpc(scenario: Any, setup: SingleAgentSetup, backend: str, N: int) -> MPC:
+    from sim.agent import build_controller
+
+    return build_controller(setup.model, horizon=round(N * scenario.dt, 9), dt=scenario.dt,
+                            Q=setup.spec.Q_diagonal, R=setup.spec.R_diagonal,
+                            terminal=scenario.terminal, solver=backend)
+
+
+def _loop_record(setup: SingleAgentSetup, name: str, run: Any, cfg: BenchConfig,
+                 phases: dict[str, list[float]] | None) -> dict[str, Any]:
+    s = cfg.scenario
+    total = np.asarray(run.total_ms, dtype=float)
+    rest = total[1:]
+    cost = closed_loop_cost(setup.model, run.states, run.inputs, setup.theta,
+                            setup.spec.Q_diagonal, setup.spec.R_diagonal, s.dt)
+    y = run.states @ setup.model.C.T
+    final_error = float(np.linalg.norm(y[-1] - setup.theta))
+    iters = np.asarray(run.iterations, dtype=float)
+    phase_ms = ({p: step_stats(np.asarray(v)[1:])["median"] for p, v in phases.items()}
+                if phases is not None else
+                {"linearize": step_stats(run.linearize_ms[1:])["median"],
+                 "solve": step_stats(run.solve_ms[1:])["median"]})
+    return {
+        "agent": setup.kind, "backend": name, "name": name, "loop": "single-agent",
+        "steps": len(total), "first_step_ms": float(total[0]) if len(total) else None,
+        "step_ms": step_stats(rest), "phases_ms": phase_ms,
+        "iterations": {"median": float(np.median(iters)), "max": int(np.max(iters))},
+        "deadline_misses": deadline_misses(rest, 1e3 * s.dt, cfg.budget_ms),
+        "closed_loop_cost": cost, "landed": _reached(setup, y, s),
+        "final_error_m": final_error, "success_steps": int(np.sum(run.success)),
+        "speedup": {}, "cost_gap_pct": {}, "_samples": rest.tolist(),
+    }
+
+
+def _reached(setup: SingleAgentSetup, y: FloatArray, s: Any) -> bool:
+    """Whether the output ends on theta: within the platform half-size and landing tolerance."""
+    d = np.abs(y[-1] - setup.theta)
+    return bool(np.all(d[:2] <= 0.5 * s.platform_size) and d[2] <= s.landing_tolerance)
+
+
+def single_agent_records(cfg: BenchConfig, setup: SingleAgentSetup) -> list[dict[str, Any]]:
+    """Every backend in the single-agent loop of one vehicle."""
+    s = cfg.scenario
+    N = round(s.horizon / s.dt)
+    out = []
+    for backend in cfg.backends:
+        ctrl = MPCLoopController(_mpc(s, setup, backend, N))
+        run = closed_loop(ctrl, setup.model, setup.x0, setup.theta, steps=cfg.single_steps,
+                          dt=s.dt)
+        out.append(_loop_record(setup, backend, run, cfg, ctrl.phases))
+    return out
+
+
+def baseline_records(cfg: BenchConfig, setup: SingleAgentSetup) -> list[dict[str, Any]]:
+    """IPOPT NMPC and qpmpc + DAQP in the single-agent loop of one vehicle."""
+    s = cfg.scenario
+    ref = _mpc(s, setup, "osqp", round(s.horizon / s.dt))
+    common = {"horizon": s.horizon, "dt": s.dt, "Q": setup.spec.Q_diagonal,
+              "R": setup.spec.R_diagonal, "P": ref.P_terminal}
+    controllers: dict[str, BaselineController] = {
+        "ipopt_nmpc": IpoptNMPC(setup.model, alpha=ref.alpha_bar,
+                                terminal=s.terminal != "none", **common),
+        "qpmpc_daqp": QpmpcLTV(setup.model, solver="daqp", **common),
+    }
+    out = []
+    for name, ctrl in controllers.items():
+        run = closed_loop(ctrl, setup.model, setup.x0, setup.theta, steps=cfg.single_steps,
+                          dt=s.dt)
+        out.append(_loop_record(setup, name, run, cfg, None))
+    return out
+
+
+def scaling_rows(cfg: BenchConfig, setup: SingleAgentSetup) -> list[dict[str, Any]]:
+    """Median step time of the single-agent loop for each horizon ``N``."""
+    rows = []
+    for backend in cfg.scaling_backends:
+        if backend not in available_backends():
+            continue
+        for N in cfg.horizons:
+            ctrl = MPCLoopController(_mpc(cfg.scenario, setup, backend, N))
+            run = closed_loop(ctrl, setup.model, setup.x0, setup.theta,
+                              steps=cfg.scaling_steps, dt=cfg.scenario.dt)
+            stats = step_stats(run.total_ms[1:])
+            rows.append({"N": N, "agent": setup.kind, "backend": backend,
+                         "step_ms_median": stats["median"], "step_ms_p99": stats["p99"]})
+    return rows
+
+
+def compare(records: list[dict[str, Any]], baselines: list[dict[str, Any]]) -> None:
+    """Fill ``speedup`` (baseline median / record median) and ``cost_gap_pct`` in place.
+
+    The cost gap ``100 (J - J_baseline) / J_baseline`` is filled only for single-agent records,
+    which ran the baselines' loop.
+    """
+    for r in records:
+        for b in baselines:
+            if b["agent"] != r["agent"]:
+                continue
+            med = r["step_ms"]["median"]
+            r["speedup"][b["name"]] = b["step_ms"]["median"] / med if med > 0 else None
+            if r["loop"] == "single-agent" and b["closed_loop_cost"] > 0:
+                r["cost_gap_pct"][b["name"]] = (100.0 * (r["closed_loop_cost"]
+                                                         - b["closed_loop_cost"])
+                                                / b["closed_loop_cost"])
+
+
+def warm_up(cfg: BenchConfig) -> None:
+    """One short untimed run per backend: JIT compilation and the terminal-set cache."""
+    from sim.runner import run_scenario
+
+    short = cfg.scenario.replace(duration=min(cfg.scenario.duration,
+                                              3 * cfg.scenario.dt))
+    for backend in cfg.backends:
+        run_scenario(short, solver=backend)
+
+
+def run_bench(cfg: BenchConfig, *, log: Any = print) -> dict[str, Any]:
+    """Run every measurement of ``cfg``; the result is the JSON document (plus samples)."""
+    s = cfg.scenario
+    warm_up(cfg)
+    records: list[dict[str, Any]] = []
+    for backend in cfg.backends:
+        t0 = time.perf_counter()
+        records += scenario_records(cfg, backend)
+        log(f"scenario loop {backend:>15}: {time.perf_counter() - t0:.1f} s")
+    setups = single_agent_setups(s)
+    for setup in setups:
+        records += single_agent_records(cfg, setup)
+    baselines: list[dict[str, Any]] = []
+    note = None
+    ok, reason = baseline_available()
+    if not cfg.baselines:
+        note = "baselines skipped (--no-baselines)"
+    elif not ok:
+        note = f"baselines skipped: {reason}"
+    else:
+        for setup in setups:
+            if setup.kind == "boat" and not cfg.boat_baseline:
+                continue
+            baselines += baseline_records(cfg, setup)
+        log("baselines done")
+    if note is not None:
+        log(note)
+    compare(records, baselines)
+    scaling: list[dict[str, Any]] = []
+    quads = [st for st in setups if st.kind == "quadcopter"] or setups[:1]
+    for setup in quads:
+        scaling += scaling_rows(cfg, setup)
+    return {
+        "machine": machine_info(),
+        "scenario": {"name": s.name, "dt": s.dt, "horizon": s.horizon,
+                     "duration": s.duration, "terminal": s.terminal, "mode": s.mode,
+                     "agents": [a.kind for a in s.agents]},
+        "budget_ms": cfg.budget_ms, "period_ms": 1e3 * s.dt,
+        "single_agent_loop": {
+            "steps": cfg.single_steps, "theta": setups[0].theta.tolist() if setups else None,
+            "note": ("single agent, fixed theta(t0), undisturbed RK4 plant; speed-up and "
+                     "cost-gap ratios are computed in this loop (speed-up is also given for "
+                     "the scenario records, against the same baseline medians)")},
+        "baselines_note": note,
+        "baselines": baselines, "records": records, "scaling": scaling,
+    }
+
+
+# -- output -----------------------------------------------------------------------------------
+def public(doc: dict[str, Any]) -> dict[str, Any]:
+    """The document without the raw per-step samples."""
+    strip = ("baselines", "records")
+    out = {k: v for k, v in doc.items() if k not in strip}
+    for key in strip:
+        out[key] = [{k: v for k, v in r.items() if not k.startswith("_")} for r in doc[key]]
+    return out
+
+
+def format_table(doc: dict[str, Any]) -> str:
+    """The terminal table: records, baselines, scaling."""
+    names = list(dict.fromkeys(b["name"] for b in doc["baselines"]))
+    head = (f"{'loop':<12} {'agent':<10} {'backend':<15} {'med':>7} {'p90':>7} {'p99':>7} "
+            f"{'max':>7} {'lin':>6} {'asm':>6} {'sol':>6} {'it':>4} {'>T':>3} "
+            f"{'>B':>3} {'cost':>9} {'land':>5}")
+    head += "".join(f" {'x' + n:>12}" for n in names)
+    head += "".join(f" {'gap%' + n[:6]:>11}" for n in names)
+    lines = [f"step times in ms (first step excluded); >T: misses of the {doc['period_ms']:g} "
+             f"ms period, >B: of the {doc['budget_ms']:g} ms budget", head]
+    for r in [*doc["records"], *doc["baselines"]]:
+        st, ph = r["step_ms"], r["phases_ms"]
+        misses = list(r["deadline_misses"].values())
+        line = (f"{r['loop']:<12} {r['agent']:<10} {r['backend']:<15} {st['median']:7.2f} "
+                f"{st['p90']:7.2f} {st['p99']:7.2f} {st['max']:7.2f} "
+                f"{ph.get('linearize', float('nan')):6.2f} "
+                f"{ph.get('assemble', float('nan')):6.2f} {ph.get('solve', float('nan')):6.2f} "
+                f"{r['iterations']['median']:4.0f} {misses[0]:3d} {misses[1]:3d} "
+                f"{r['closed_loop_cost']:9.2f} {r['landed']!s:>5}")
+        line += "".join(f" {_num(r['speedup'].get(n)):>12}" for n in names)
+        line += "".join(f" {_num(r['cost_gap_pct'].get(n)):>11}" for n in names)
+        lines.append(line)
+    if doc["scaling"]:
+        lines.append("")
+        lines.append(f"{'agent':<10} {'backend':<10} {'N':>4} {'median ms':>10}")
+        lines += [f"{r['agent']:<10} {r['backend']:<10} {r['N']:4d} {r['step_ms_median']:10.2f}"
+                  for r in doc["scaling"]]
+    return "\n".join(lines)
+
+
+def _num(value: float | None) -> str:
+    return "-" if value is None else f"{value:.2f}"
+
+
+def write_plots(doc: dict[str, Any], out_dir: Path) -> list[Path]:
+    """PNG plots: step-time CDF per backend, N scaling, time per phase."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    scen = [r for r in doc["records"] if r["loop"] == "scenario"]
+    agents = sorted({r["agent"] for r in scen})
+    fig, axes = plt.subplots(1, max(len(agents), 1), figsize=(6 * max(len(agents), 1), 4),
+                             squeeze=False)
+    for ax, agent in zip(axes[0], agents, strict=False):
+        for r in (r for r in scen if r["agent"] == agent):
+            v = np.sort(np.asarray(r["_samples"], dtype=float))
+            if v.size:
+                ax.step(v, np.arange(1, v.size + 1) / v.size, where="post", label=r["backend"])
+        ax.axvline(doc["budget_ms"], color="k", ls="--", lw=0.8)
+        ax.set_xscale("log")
+        ax.set(xlabel="step time (ms)", ylabel="fraction of steps",
+               title=f"{agent}: {doc['scenario']['name']} closed loop")
+        ax.legend(fontsize=7)
+    paths.append(_save(fig, out_dir / "step_time_cdf.png", plt))
+    if doc["scaling"]:
+        fig, ax = plt.subplots(figsize=(5, 4))
+        for backend in sorted({r["backend"] for r in doc["scaling"]}):
+            rows = [r for r in doc["scaling"] if r["backend"] == backend]
+            ax.plot([r["N"] for r in rows], [r["step_ms_median"] for r in rows], "o-",
+                    label=backend)
+        ax.set(xlabel="horizon N (steps)", ylabel="median step time (ms)",
+               title="scaling (single-agent quadcopter loop)")
+        ax.legend()
+        paths.append(_save(fig, out_dir / "scaling.png", plt))
+    fig, ax = plt.subplots(figsize=(max(6, 0.6 * len(scen)), 4))
+    labels = [f"{r['agent'][:4]}/{r['backend']}" for r in scen]
+    bottom = np.zeros(len(scen))
+    for p in PHASES:
+        vals = np.array([r["phases_ms"][p] for r in scen], dtype=float)
+        vals = np.nan_to_num(vals)
+        ax.bar(labels, vals, bottom=bottom, label=p)
+        bottom += vals
+    ax.set(ylabel="median time (ms)", title="time per phase (scenario loop)")
+    ax.tick_params(axis="x", rotation=60, labelsize=7)
+    ax.legend()
+    paths.append(_save(fig, out_dir / "phases.png", plt))
+    return paths
+
+
+def _save(fig: Any, path: Path, plt: Any) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+# -- command line -----------------------------------------------------------------------------
+def _int_list(text: str) -> tuple[int, ...]:
+    try:
+        values = tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected integers separated by commas, got {text!r}") from None
+    if not values or min(values) < 1:
+        raise argparse.ArgumentTypeError(f"expected positive integers, got {text!r}")
+    return values
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=PROG, description="Timing benchmark of the closed loop.")
+    p.add_argument("scenario", nargs="?", default="nominal",
+                   help="built-in scenario name or TOML file (default nominal)")
+    p.add_argument("--quick", action="store_true",
+                   help="core backends and one qpsolvers backend, short loops (< 60 s)")
+    p.add_argument("--json", type=Path, metavar="FILE", help="write the results as JSON")
+    p.add_argument("--out", type=Path, metavar="DIR", help="write PNG plots into DIR")
+    p.add_argument("--backends", help="comma-separated backends (default: all installed)")
+    p.add_argument("--horizons", type=_int_list,
+                   help="comma-separated horizons N for the scaling (default 10,20,30,50,80)")
+    p.add_argument("--duration", type=float, help="override the scenario duration, in s")
+    p.add_argument("--no-baselines", action="store_true", help="skip IPOPT and qpmpc")
+    return p
+
+
+def config_from_args(args: argparse.Namespace) -> BenchConfig:
+    """The :class:`BenchConfig` of parsed arguments.
+
+    Raises
+    ------
+    ConfigError
+        On an unknown backend.
+    """
+    from sim.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    duration = args.duration if args.duration is not None else (
+        min(scenario.duration, 5.0) if args.quick else None)
+    if duration is not None:
+        scenario = scenario.replace(duration=duration)
+    if args.backends:
+        backends = tuple(b.strip() for b in args.backends.split(",") if b.strip())
+        unknown = [b for b in backends if b not in available_backends()]
+        if unknown:
+            raise ConfigError(f"--backends: got {', '.join(unknown)}, expected installed "
+                              f"backends among {', '.join(available_backends())}")
+    else:
+        backends = default_backends(args.quick)
+    horizons = args.horizons or (QUICK_HORIZONS if args.quick else DEFAULT_HORIZONS)
+    return BenchConfig(scenario=scenario, backends=backends, horizons=horizons,
+                       single_steps=15 if args.quick else 40,
+                       scaling_steps=8 if args.quick else 25,
+                       baselines=not args.no_baselines,
+                       scaling_backends=("osqp",) if args.quick else ("osqp", "clarabel"))
+
+
+def bench_command(argv: list[str]) -> int:
+    """``ltv-mpc bench``: run the benchmark, print the table, write JSON and plots.
+
+    Returns
+    -------
+    int
+        The exit code (0; argparse exits with 2 on bad arguments).
+    """
+    args = _parser().parse_args(argv)
+    cfg = config_from_args(args)
+    t0 = time.perf_counter()
+    doc = run_bench(cfg)
+    doc["wall_s"] = time.perf_counter() - t0
+    print(format_table(doc))
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(public(doc), indent=2, allow_nan=True) + "\n")
+        print(f"wrote {args.json}")
+    if args.out is not None:
+        for path in write_plots(doc, args.out):
+            print(f"wrote {path}")
+    print(f"benchmark wall time {doc['wall_s']:.1f} s")
+    return 0

@@ -1,0 +1,136 @@
+"""The benchmark's statistics, cost accumulation and JSON schema (no timing thresholds)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from benchmarks.bench import (
+    BenchConfig,
+    bench_command,
+    closed_loop_cost,
+    compare,
+    deadline_misses,
+    format_table,
+    public,
+    run_bench,
+    step_stats,
+)
+from ltv_mpc import Quadcopter
+from sim.scenario import load_scenario
+
+
+def test_step_stats_against_numpy() -> None:
+    values = np.arange(1.0, 101.0)
+    stats = step_stats(np.append(values, np.nan))
+    assert stats == pytest.approx({"median": 50.5, "p90": np.percentile(values, 90),
+                                   "p99": np.percentile(values, 99), "max": 100.0})
+
+
+def test_step_stats_empty_is_nan() -> None:
+    assert all(np.isnan(v) for v in step_stats([]).values())
+
+
+def test_deadline_misses_counts_strictly_slower_steps() -> None:
+    assert deadline_misses([5.0, 10.0, 10.5, 150.0], 100.0, 10.0) == {
+        "period_100ms": 1, "budget_10ms": 2}
+
+
+def test_closed_loop_cost_by_hand() -> None:
+    """Two steps of a quadcopter toward two different thetas, computed by hand."""
+    model = Quadcopter()
+    thetas = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    x_bar0, u_bar0 = model.steady_state(thetas[0])
+    x_bar1, u_bar1 = model.steady_state(thetas[1])
+    X = np.vstack([x_bar0, x_bar1, x_bar1])  # final state ignored
+    X[0, 0] += 2.0  # ||dx||_Q^2 = q0 * 4
+    X[1, 2] += 1.0  # ||dx||_Q^2 = q2 * 1
+    U = np.vstack([u_bar0, u_bar1])
+    U[1, 3] += 0.5  # ||du||_R^2 = r3 * 0.25
+    Q = [30.0, 30.0, 6.0, 1, 1, 1, 1, 1, 1]
+    R = [1.0, 1.0, 1.0, 2.0]
+    dt = 0.1
+    expected = dt * (30.0 * 4.0) + dt * (6.0 * 1.0 + 2.0 * 0.25)
+    assert closed_loop_cost(model, X, U, thetas, Q, R, dt) == pytest.approx(expected)
+    # a fixed theta broadcasts; full matrices equal their diagonals
+    fixed = closed_loop_cost(model, X, U, thetas[0], np.diag(Q), np.diag(R), dt)
+    x_bar, u_bar = model.steady_state(thetas[0])
+    by_hand = dt * sum(float((X[k] - x_bar) @ np.diag(Q) @ (X[k] - x_bar)
+                             + (U[k] - u_bar) @ np.diag(R) @ (U[k] - u_bar)) for k in range(2))
+    assert fixed == pytest.approx(by_hand)
+
+
+def test_compare_ratios() -> None:
+    rec = {"agent": "quadcopter", "loop": "single-agent", "step_ms": {"median": 2.0},
+           "closed_loop_cost": 110.0, "speedup": {}, "cost_gap_pct": {}}
+    scen = {**rec, "loop": "scenario", "speedup": {}, "cost_gap_pct": {}}
+    base = {"name": "ipopt_nmpc", "agent": "quadcopter", "step_ms": {"median": 10.0},
+            "closed_loop_cost": 100.0}
+    other = {**base, "agent": "boat"}
+    compare([rec, scen], [base, other])
+    assert rec["speedup"] == {"ipopt_nmpc": pytest.approx(5.0)}
+    assert rec["cost_gap_pct"] == {"ipopt_nmpc": pytest.approx(10.0)}
+    assert scen["speedup"] == {"ipopt_nmpc": pytest.approx(5.0)} and scen["cost_gap_pct"] == {}
+
+
+@pytest.fixture(scope="module")
+def tiny_doc() -> dict:
+    """A tiny run: 0.5 s of the nominal scenario, two backends, short loops."""
+    scenario = load_scenario("nominal").replace(duration=0.5)
+    cfg = BenchConfig(scenario=scenario, backends=("osqp", "clarabel"), horizons=(10,),
+                      single_steps=4, scaling_steps=3, scaling_backends=("osqp",))
+    return run_bench(cfg, log=lambda *_: None)
+
+
+RECORD_KEYS = {"agent", "backend", "step_ms", "phases_ms", "iterations", "deadline_misses",
+               "closed_loop_cost", "landed", "speedup", "cost_gap_pct"}
+
+
+def test_json_schema_of_a_tiny_run(tiny_doc: dict) -> None:
+    doc = json.loads(json.dumps(public(tiny_doc)))
+    assert {"machine", "scenario", "baselines", "records", "scaling"} <= set(doc)
+    assert {"cpu", "cores", "python", "versions"} <= set(doc["machine"])
+    assert {"numpy", "scipy", "osqp", "clarabel", "qpsolvers", "casadi"} <= set(
+        doc["machine"]["versions"])
+    assert doc["scenario"]["name"] == "nominal"
+    scen = [r for r in doc["records"] if r["loop"] == "scenario"]
+    assert {(r["agent"], r["backend"]) for r in scen} == {
+        (a, b) for a in ("quadcopter", "boat") for b in ("osqp", "clarabel")}
+    for r in doc["records"]:
+        assert RECORD_KEYS <= set(r)
+        assert set(r["step_ms"]) == {"median", "p90", "p99", "max"}
+        assert set(r["phases_ms"]) == {"linearize", "assemble", "solve", "trigger"} or (
+            r["loop"] == "single-agent" and {"linearize", "assemble", "solve"} <= set(
+                r["phases_ms"]))
+        assert {"median", "max"} == set(r["iterations"])
+        assert r["closed_loop_cost"] > 0
+        assert not any(k.startswith("_") for k in r)
+    for b in doc["baselines"]:
+        assert {"name", "agent", "step_ms", "closed_loop_cost", "landed"} <= set(b)
+        assert {"median", "p99"} <= set(b["step_ms"])
+    if doc["baselines"]:
+        single = [r for r in doc["records"] if r["loop"] == "single-agent"]
+        assert all("ipopt_nmpc" in r["speedup"] for r in single)
+    assert [(r["N"], r["backend"]) for r in doc["scaling"]] == [(10, "osqp")]
+    assert "step_ms_median" in doc["scaling"][0]
+    assert "osqp" in format_table(tiny_doc)
+
+
+def test_bench_command_rejects_unknown_backend(tmp_path: Path) -> None:
+    from ltv_mpc.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="no_such_solver"):
+        bench_command(["nominal", "--backends", "no_such_solver", "--json",
+                       str(tmp_path / "b.json")])
+
+
+def test_bench_command_writes_json(tmp_path: Path) -> None:
+    out = tmp_path / "b.json"
+    code = bench_command(["nominal", "--duration", "0.3", "--backends", "osqp",
+                          "--horizons", "10", "--no-baselines", "--json", str(out)])
+    doc = json.loads(out.read_text())
+    assert code == 0 and doc["baselines"] == [] and doc["baselines_note"]
+    assert {r["backend"] for r in doc["records"]} == {"osqp"}
