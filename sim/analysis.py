@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -102,4 +104,168 @@ def sweep(scenario: Scenario, parameter: str, values: Iterable[Any],
         summary = dict(run(case).summary)
         summary.update(parameter=parameter, value=value)
         rows.append(summary)
+    return rows
+
+
+# --- Notebook helpers (paper table, figures, terminal ingredients, grids) -------------------
+
+#: Columns of :func:`paper_table`.
+PAPER_COLUMNS = ("scenario", "theta_t0", "theta_final", "theta_updates", "messages_sent",
+                 "messages_periodic", "landing_offset_xy", "landed", "V_o_t0")
+
+
+def _rounded(values: Any, digits: int = 3) -> list[float]:
+    return [round(float(v), digits) for v in np.asarray(values, dtype=float).ravel()]
+
+
+def paper_table(results: Iterable[Any], digits: int = 3) -> list[dict[str, Any]]:
+    """One row per :class:`sim.runner.RunResult`: the quantities the paper reports.
+
+    ``theta_t0`` and ``theta_final`` are rounded to ``digits``; ``V_o_t0`` is the rendezvous
+    function ``V_o`` evaluated by agent 0 at ``t0`` (no update is triggered while it is at most
+    ``epsilon``).
+    """
+    rows = []
+    for r in results:
+        s = r.summary
+        v = np.asarray(r.arrays.get("agent0_V_o", [np.nan]), dtype=float)
+        rows.append({"scenario": s["scenario"],
+                     "theta_t0": _rounded(s["theta_initial"], digits),
+                     "theta_final": _rounded(s["theta_final"], digits),
+                     "theta_updates": s["theta_updates"],
+                     "messages_sent": s["messages_sent"],
+                     "messages_periodic": s["messages_periodic"],
+                     "landing_offset_xy": s["landing_offset_xy"],
+                     "landed": s["landed"],
+                     "V_o_t0": float(v[0]) if v.size else float("nan")})
+    return rows
+
+
+#: The figures of :func:`run_figures`, by name (functions of :mod:`sim.plots`).
+FIGURES = ("topview", "perspective", "theta", "alpha", "messages")
+
+
+def run_figures(result: Any, directory: str | Path,
+                names: Sequence[str] = ("topview", "perspective", "theta")) -> list[Path]:
+    """Draw figures of a :class:`sim.runner.RunResult` with :mod:`sim.plots` into ``directory``.
+
+    Works on results run without an output directory. Returns the PNG paths, in the order of
+    ``names`` (each one of :data:`FIGURES`), named ``<scenario>-<name>.png``.
+    """
+    from sim import plots
+    from sim.results import LoadedRun
+
+    unknown = [n for n in names if n not in FIGURES]
+    if unknown:
+        raise ValueError(f"names: got {unknown!r}, expected names from {FIGURES}")
+    root = Path(directory)
+    root.mkdir(parents=True, exist_ok=True)
+    run = LoadedRun(path=root, summary=dict(result.summary), steps=[],
+                    arrays=dict(result.arrays))
+    paths = []
+    for name in names:
+        path = root / f"{result.summary['scenario']}-{name}.png"
+        getattr(plots, f"plot_{name}")(run, path)
+        paths.append(path)
+    return paths
+
+
+def terminal_row(ingredients: Any) -> dict[str, Any]:
+    """Summary of :class:`terminal_sets.TerminalIngredients`: kappa, alpha_bar, P's spectrum.
+
+    ``polytope_volume_ratio`` is the volume of the inner polytope over the ellipsoid's
+    (:func:`terminal_sets.inner_polytope`), ``box_volume_ratio`` the bound for any inscribed box.
+    """
+    from terminal_sets import inner_polytope, inscribed_box_volume_ratio
+
+    P = np.asarray(ingredients.P, dtype=float)
+    eig = np.linalg.eigvalsh(0.5 * (P + P.T))
+    return {"kind": ingredients.kind, "kappa": float(ingredients.kappa),
+            "kappa_bound": float(ingredients.kappa_bound), "r1": float(ingredients.r1),
+            "alpha_bar": float(ingredients.alpha_bar),
+            "binding": ingredients.binding_constraint,
+            "P_eig_min": float(eig[0]), "P_eig_max": float(eig[-1]),
+            "P_condition": float(eig[-1] / eig[0]),
+            "K_norm": float(np.linalg.norm(np.asarray(ingredients.K, dtype=float), 2)),
+            "polytope_volume_ratio": float(inner_polytope(P).volume_ratio),
+            "box_volume_ratio": float(inscribed_box_volume_ratio(P.shape[0]))}
+
+
+def alpha_vs_kappa(model: Any, Q: Any, R: Any, fractions: Iterable[float],
+                   compute: Callable[..., Any] | None = None) -> list[dict[str, Any]]:
+    """``alpha_bar`` and ``r1`` for each kappa fraction (of its bound), one row per fraction.
+
+    ``compute`` defaults to :func:`terminal_sets.compute_terminal_ingredients` (called as
+    ``compute(model, Q, R, kappa_fraction=f)``).
+    """
+    if compute is None:
+        from terminal_sets import compute_terminal_ingredients
+
+        compute = compute_terminal_ingredients
+    rows = []
+    for f in fractions:
+        ti = compute(model, Q, R, kappa_fraction=float(f))
+        rows.append({"kind": ti.kind, "kappa_fraction": float(f), "kappa": float(ti.kappa),
+                     "r1": float(ti.r1), "alpha_bar": float(ti.alpha_bar),
+                     "binding": ti.binding_constraint})
+    return rows
+
+
+def sweep_grid(scenario: Scenario, grid: Mapping[str, Iterable[Any]],
+               run: Callable[[Scenario], Any] | None = None) -> list[dict[str, Any]]:
+    """Run ``scenario`` on the Cartesian product of scenario fields (e.g. epsilon x eta).
+
+    Each row is the summary plus one key per parameter of ``grid``. ``run`` as in
+    :func:`sweep`.
+    """
+    if run is None:
+        from sim.runner import run_scenario
+
+        run = run_scenario
+    names = list(grid)
+    rows = []
+    for combo in itertools.product(*(list(grid[n]) for n in names)):
+        changes = dict(zip(names, combo, strict=True))
+        summary = dict(run(scenario.replace(**changes)).summary)
+        summary.update(changes)
+        rows.append(summary)
+    return rows
+
+
+def pivot(rows: Sequence[Mapping[str, Any]], index: str, columns: str,
+          value: str) -> tuple[list[Any], list[Any], np.ndarray]:
+    """``(index values, column values, table)`` of ``value`` (NaN where a pair is missing)."""
+    ix = sorted({r[index] for r in rows})
+    cx = sorted({r[columns] for r in rows})
+    table = np.full((len(ix), len(cx)), np.nan)
+    for r in rows:
+        v = r.get(value)
+        table[ix.index(r[index]), cx.index(r[columns])] = np.nan if v is None else float(v)
+    return ix, cx, table
+
+
+def figure_png(fig: Any, dpi: int = 100) -> bytes:
+    """PNG bytes of a matplotlib figure, which is then closed (for ``IPython.display.Image``)."""
+    import io
+
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def bench_rows(doc: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """Flat rows of the ``records`` and ``baselines`` of an ``ltv-mpc bench --json`` document."""
+    rows = []
+    for r in [*doc.get("records", []), *doc.get("baselines", [])]:
+        st = r.get("step_ms", {})
+        misses = r.get("deadline_misses", {})
+        rows.append({"loop": r.get("loop"), "agent": r.get("agent"),
+                     "backend": r.get("backend", r.get("name")),
+                     "median_ms": st.get("median"), "p99_ms": st.get("p99"),
+                     "max_ms": st.get("max"), "first_step_ms": r.get("first_step_ms"),
+                     **{f"misses_{k}": v for k, v in misses.items()},
+                     "landed": r.get("landed")})
     return rows

@@ -100,7 +100,7 @@ def test_json_schema_of_a_tiny_run(tiny_doc: dict) -> None:
     assert {(r["agent"], r["backend"]) for r in scen} == {
         (a, b) for a in ("quadcopter", "boat") for b in ("osqp", "clarabel")}
     for r in doc["records"]:
-        assert RECORD_KEYS <= set(r)
+        assert set(r) >= RECORD_KEYS
         assert set(r["step_ms"]) == {"median", "p90", "p99", "max"}
         assert set(r["phases_ms"]) == {"linearize", "assemble", "solve", "trigger"} or (
             r["loop"] == "single-agent" and {"linearize", "assemble", "solve"} <= set(

@@ -138,3 +138,28 @@ def test_cutting_planes_match_the_exact_cone(quad_setup):
     assert a.terminal.distance <= a.terminal.alpha * (1 + 0.01)
     np.testing.assert_allclose(a.first_input, b.first_input, atol=0.02)
     assert a.cost == pytest.approx(b.cost, rel=0.01)
+
+
+KNOWN_FAILURES = {("proxqp", "polytope"): "reports primal infeasible",
+                  ("highs", "polytope"): "returns no solution in the cold-start SQP"}
+
+
+@pytest.mark.parametrize("terminal", ["ellipsoid", "polytope"])
+def test_terminal_constraint_holds_on_every_backend_when_feasible(quad_setup, terminal):
+    model, Q, R, extra = quad_setup
+    x0 = np.zeros(9)
+    x0[:3] = [-0.2, -0.1, 0.4]  # close to theta: the terminal set is reachable
+    theta = np.array([-0.5, -0.3, 0.0])
+    for name in BACKENDS:
+        mpc = MPC(model, horizon=3.0, dt=0.1, Q=Q, R=R, terminal=terminal, solver=name, **extra)
+        plan = mpc.solve(x0, theta)
+        if (name, terminal) in KNOWN_FAILURES:
+            # Known defects, kept visible: these solvers (through qpsolvers) fail on this
+            # feasible QP, which Clarabel, OSQP and PIQP solve; the controller turns that into a
+            # fallback, never a crash. If one starts passing, this assertion says so.
+            assert plan.fallback and not plan.status.usable, (name, "now works: update README")
+            continue
+        assert plan.status.usable, (name, plan.status)
+        t = plan.terminal
+        assert t.hard_satisfied and t.slack < 1e-4, (name, t)
+        assert t.distance <= t.alpha * (1 + mpc.options.cut_tolerance) + 1e-5, (name, t)
