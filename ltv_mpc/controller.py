@@ -399,6 +399,7 @@ class MPC:
         prob.set_state_boxes(m.x_lower, m.x_upper)
         prob.set_norm_polygons()
         prob.set_slack_bounds(np.inf if (opts.soft_terminal and rows != "none") else 0.0)
+        self._u_lower, self._u_upper = m.u_lower, m.u_upper
         self._trust = opts.trust_region * (m.u_upper - m.u_lower)
         self._u_range = m.u_upper - m.u_lower
         self._set_weights(prob, opts.cold_start_proximal)
@@ -498,7 +499,7 @@ class MPC:
             assert result.x is not None
             X_plan, U_plan = self._unpack(result.x)
             # solver tolerances may leave an input a hair outside U: apply its projection
-            U_plan = np.clip(U_plan, self.model.u_lower, self.model.u_upper)
+            U_plan = np.clip(U_plan, self._u_lower, self._u_upper)
             step = np.max(np.abs(U_plan - U_ref) / self._u_range)
             U_ref = U_plan
             if not cold and sqp >= max_sqp:
@@ -574,7 +575,7 @@ class MPC:
         U[:-1] = mem.inputs[1:]
         assert mem.nominal_terminal is not None
         U[-1] = u_bar + self.K @ (mem.nominal_terminal - x_bar)
-        return np.clip(U, m.u_lower, m.u_upper)
+        return np.clip(U, self._u_lower, self._u_upper)
 
     def _fallback_inputs(self, x_bar: FloatArray, u_bar: FloatArray) -> FloatArray:
         """The candidate of the feasibility proof: shifted plan plus terminal feedback."""
@@ -592,7 +593,7 @@ class MPC:
         prob.set_linear_cost(Q=self.Q, R=self.R, P_terminal=self.P_terminal, dt=self.dt,
                              x_bar=x_bar, u_bar=u_bar, U_ref=U_ref, proximal=proximal,
                              slack_linear=self.options.slack_weight)
-        prob.set_input_bounds(m.u_lower, m.u_upper, U_ref, self._trust)
+        prob.set_input_bounds(self._u_lower, self._u_upper, U_ref, self._trust)
         if self.terminal == "none":
             return
         if prob.terminal_cone is not None:
@@ -627,9 +628,10 @@ class MPC:
         n = self.layout.n_term
         G = np.zeros((n, self.model.nx))
         offset = np.full(n, np.nan)
-        for i, g in enumerate(self.memory.cuts):
-            G[i] = g
-            offset[i] = alpha + g @ x_bar
+        count = len(self.memory.cuts)
+        if count:
+            G[:count] = self.memory.cuts
+            offset[:count] = alpha + G[:count] @ x_bar
         self.problem.set_terminal_rows(G, offset)
 
     def _solve_with_cuts(self, x_bar: FloatArray, alpha: float, max_resolves: int,

@@ -14,6 +14,8 @@ horizon, and are pure functions of their arguments.
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -118,6 +120,27 @@ def _linearize(rhs: Any, jac: Any, X: Any, U: Any, p: Any, h: float,
                 Bd[k, i, j] = w * (d1u[i, j] + 2.0 * d2u[i, j] + 2.0 * d3u[i, j] + d4u[i, j])
 
 
+@functools.cache
+def _kernels(cls: type) -> tuple[Callable[..., None], Callable[..., None]]:
+    """Per-model kernels with the model's equations bound at compile time.
+
+    Passing the model's compiled functions as arguments at every call would make numba type
+    them at every call (about 0.1 ms per MPC step); closures freeze them once per process.
+    """
+    rhs = cls.rhs_compiled
+    jac = cls.jac_compiled
+
+    @njit(cache=False)
+    def rollout_kernel(x0: Any, U: Any, p: Any, h: float, X: Any) -> None:
+        _rollout(rhs, x0, U, p, h, X)
+
+    @njit(cache=False)
+    def linearize_kernel(X: Any, U: Any, p: Any, h: float, Ad: Any, Bd: Any, F: Any) -> None:
+        _linearize(rhs, jac, X, U, p, h, Ad, Bd, F)
+
+    return rollout_kernel, linearize_kernel
+
+
 def _check(model: Model, name: str, a: FloatArray, width: int) -> FloatArray:
     arr = np.ascontiguousarray(a, dtype=float)
     if arr.ndim != 2 or arr.shape[1] != width:
@@ -164,7 +187,7 @@ def rollout(model: Model, x0: FloatArray, U: FloatArray, h: float,
     if x0.shape != (model.nx,):
         raise DimensionError(f"x0: got shape {x0.shape}, expected ({model.nx},)")
     X = np.empty((U.shape[0] + 1, model.nx)) if out is None else out
-    _rollout(type(model).rhs_compiled, x0, U, model.parameter_vector(), float(h), X)
+    _kernels(type(model))[0](x0, U, model.parameter_vector(), float(h), X)
     return X
 
 
@@ -204,9 +227,7 @@ def linearize(model: Model, X: FloatArray, U: FloatArray, h: float,
     if out is None:
         out = (np.empty((N, model.nx, model.nx)), np.empty((N, model.nx, model.nu)),
                np.empty((N, model.nx)))
-    cls = type(model)
-    _linearize(cls.rhs_compiled, cls.jac_compiled, X, U, model.parameter_vector(), float(h),
-               *out)
+    _kernels(type(model))[1](X, U, model.parameter_vector(), float(h), *out)
     return out
 
 
