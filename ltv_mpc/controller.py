@@ -568,7 +568,6 @@ class MPC:
     def _shifted_inputs(self, x_bar: FloatArray, u_bar: FloatArray) -> FloatArray:
         """Previous inputs shifted by one step, the terminal feedback appended, clipped to U."""
         mem = self.memory
-        m = self.model
         if mem.inputs is None:
             return np.tile(u_bar, (self.N, 1))
         U = np.empty_like(mem.inputs)

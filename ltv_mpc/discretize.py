@@ -14,7 +14,6 @@ horizon, and are pure functions of their arguments.
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Callable
 from typing import Any
 
@@ -120,13 +119,17 @@ def _linearize(rhs: Any, jac: Any, X: Any, U: Any, p: Any, h: float,
                 Bd[k, i, j] = w * (d1u[i, j] + 2.0 * d2u[i, j] + 2.0 * d3u[i, j] + d4u[i, j])
 
 
-@functools.cache
-def _kernels(cls: type) -> tuple[Callable[..., None], Callable[..., None]]:
+_KERNELS: dict[type[Model], tuple[Callable[..., None], Callable[..., None]]] = {}
+
+
+def _kernels(cls: type[Model]) -> tuple[Callable[..., None], Callable[..., None]]:
     """Per-model kernels with the model's equations bound at compile time.
 
     Passing the model's compiled functions as arguments at every call would make numba type
     them at every call (about 0.1 ms per MPC step); closures freeze them once per process.
     """
+    if cls in _KERNELS:
+        return _KERNELS[cls]
     rhs = cls.rhs_compiled
     jac = cls.jac_compiled
 
@@ -138,7 +141,8 @@ def _kernels(cls: type) -> tuple[Callable[..., None], Callable[..., None]]:
     def linearize_kernel(X: Any, U: Any, p: Any, h: float, Ad: Any, Bd: Any, F: Any) -> None:
         _linearize(rhs, jac, X, U, p, h, Ad, Bd, F)
 
-    return rollout_kernel, linearize_kernel
+    _KERNELS[cls] = (rollout_kernel, linearize_kernel)
+    return _KERNELS[cls]
 
 
 def _check(model: Model, name: str, a: FloatArray, width: int) -> FloatArray:

@@ -17,7 +17,7 @@ def p_norm(d: FloatArray, P: FloatArray) -> FloatArray:
     """``||d||_P = sqrt(d^T P d)`` over the last axis of ``d``."""
     d = np.asarray(d, dtype=float)
     if d.ndim == 1:
-        return np.sqrt(max(float(d @ P @ d), 0.0))  # type: ignore[return-value]
+        return np.sqrt(np.maximum(d @ P @ d, 0.0))
     return np.sqrt(np.maximum(np.einsum("...i,ij,...j->...", d, P, d), 0.0))
 
 
