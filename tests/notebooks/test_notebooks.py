@@ -22,7 +22,7 @@ FIGURES = {
     "04_communication.ipynb": 2,
 }
 
-CHECK_KERNEL = "import sys\nprint(sys.executable)"
+CHECK_KERNEL = "import sys\nprint(sys.prefix)"
 
 
 def _outputs(nb, kind):
@@ -52,8 +52,8 @@ def test_notebook_runs_in_fast_mode(name, tmp_path, monkeypatch):
 
     errors = _outputs(nb, "error")
     assert not errors, [f"{e['ename']}: {e['evalue']}" for e in errors]
-    kernel_python = "".join(o.get("text", "") for o in nb.cells[-1].outputs).strip()
-    assert Path(kernel_python).resolve() == Path(sys.executable).resolve()
+    kernel_prefix = "".join(o.get("text", "") for o in nb.cells[-1].outputs).strip()
+    assert Path(kernel_prefix) == Path(sys.prefix), "the kernel runs another environment"
     images = [o for cell in nb.cells if cell.cell_type == "code" for o in cell.outputs
               if "image/png" in o.get("data", {})]
     assert len(images) >= FIGURES[name], f"{len(images)} figures, expected {FIGURES[name]}"
