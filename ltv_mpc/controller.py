@@ -182,7 +182,7 @@ class MPCOptions:
         Preallocated cutting-plane rows (``terminal="ellipsoid"`` on QP backends).
     cut_tolerance
         Accepted relative violation of the ellipsoid by a cut-plane solution
-        (``distance <= alpha (1 + cut_tolerance) + s``).
+        (``distance <= (alpha + s)(1 + cut_tolerance)``, ``s`` the exact-penalty slack).
     max_cut_resolves
         Extra warm-started solves per QP for cuts at a real-time step.
     cold_start_cut_resolves
@@ -286,6 +286,9 @@ class _Memory:
     y: FloatArray | None = None
     fallbacks: int = 0
     cuts: list[FloatArray] = field(default_factory=list)
+    cut_slots: list[int] = field(default_factory=list)
+    next_slot: int = 0
+    fresh_slots: list[int] = field(default_factory=list)
 
 
 class MPC:
@@ -617,20 +620,28 @@ class MPC:
         g = tangent_cut(d, self.P_terminal)
         if g is None:
             return False
-        cuts = self.memory.cuts
-        cuts.append(g)
-        if len(cuts) > self.layout.n_term:
-            del cuts[0]
+        # Stable slots: a cut keeps its row (and so its dual) until the oldest is overwritten,
+        # which keeps the dual warm start meaningful; the overwritten row's dual restarts at 0.
+        mem = self.memory
+        slot = mem.next_slot
+        mem.next_slot = (slot + 1) % self.layout.n_term
+        if slot in mem.cut_slots:
+            index = mem.cut_slots.index(slot)
+            mem.cuts[index] = g
+        else:
+            mem.cut_slots.append(slot)
+            mem.cuts.append(g)
+        mem.fresh_slots.append(slot)
         return True
 
     def _write_cuts(self, x_bar: FloatArray, alpha: float) -> None:
         n = self.layout.n_term
         G = np.zeros((n, self.model.nx))
         offset = np.full(n, np.nan)
-        count = len(self.memory.cuts)
-        if count:
-            G[:count] = self.memory.cuts
-            offset[:count] = alpha + G[:count] @ x_bar
+        slots = self.memory.cut_slots
+        if slots:
+            G[slots] = self.memory.cuts
+            offset[slots] = alpha + G[slots] @ x_bar
         self.problem.set_terminal_rows(G, offset)
 
     def _solve_with_cuts(self, x_bar: FloatArray, alpha: float, max_resolves: int,
@@ -648,13 +659,14 @@ class MPC:
             assert result.x is not None
             d = result.x[self.layout.x_cols[-1]] - x_bar
             slack = max(float(result.x[-1]), 0.0)
-            if float(p_norm(d, self.P_terminal)) <= alpha * (1.0 + tol) + slack:
+            # the constraint is ||d||_P <= alpha + s: accept a relative miss of its radius
+            if float(p_norm(d, self.P_terminal)) <= (alpha + slack) * (1.0 + tol):
                 break
             if not self._add_cut(d):
                 break
             self._write_cuts(x_bar, alpha)
             self.backend.update(self.problem)
-            self.backend.warm_start(result.x, result.y)
+            self.backend.warm_start(result.x, self._fresh_duals(result.y))
             result = self.backend.solve()
             iterations += max(result.iterations, 0)
             solves += 1
@@ -670,8 +682,17 @@ class MPC:
         z[-1] = 0.0
         y = None
         if self.memory.y is not None:
-            y = self.memory.y[self.layout.y_shift]
+            y = self._fresh_duals(self.memory.y[self.layout.y_shift])
         self.backend.warm_start(z, y)
+
+    def _fresh_duals(self, y: FloatArray | None) -> FloatArray | None:
+        """Duals for a warm start, zeroed on the cut rows that now hold a new cut."""
+        fresh = self.memory.fresh_slots
+        if y is not None and fresh:
+            y = y.copy()
+            y[self.layout.rows_term[fresh]] = 0.0
+        fresh.clear()
+        return y
 
     # -- results -------------------------------------------------------------------------------
     def _unpack(self, z: FloatArray) -> tuple[FloatArray, FloatArray]:
