@@ -123,6 +123,9 @@ class Plan:
         Terminal-constraint report.
     fallback
         Whether the solve failed and the shifted previous plan was applied instead.
+    warm_start_reset
+        Whether this fallback was the ``max_fallbacks``-th in a row, after which the controller
+        forgot its warm start (primal, duals, cuts); it also logs a warning.
     cost
         The paper's cost (eq. 5, rectangle rule) of the nominal rollout, dimensionless.
     theta, x_bar, u_bar
@@ -142,6 +145,7 @@ class Plan:
     prediction_gap: float
     terminal: TerminalReport
     fallback: bool
+    warm_start_reset: bool
     cost: float
     theta: FloatArray
     x_bar: FloatArray
@@ -514,15 +518,16 @@ class MPC:
         assert result is not None
         t4 = time.perf_counter()
         fallback = not result.status.usable
+        warm_start_reset = False
         if fallback:
             U_plan = self._fallback_inputs(x_bar, u_bar)
             self.memory.fallbacks += 1
             if self.memory.fallbacks >= self.options.max_fallbacks:
                 logger.warning("%s: %d consecutive fallbacks, warm start reset",
                                self.model.kind, self.memory.fallbacks)
-                self.memory.z = self.memory.y = None
-                self.memory.fallbacks = 0
-                self.memory.cuts = []
+                inputs = self.memory.inputs
+                self.memory = _Memory(inputs=inputs)  # duals, primal and cuts forgotten
+                warm_start_reset = True
         else:
             assert result.x is not None
             self.memory.fallbacks = 0
@@ -544,6 +549,7 @@ class MPC:
                     nominal_states=X_nom, nominal_outputs=X_nom @ C.T, status=result.status,
                     iterations=iterations, qp_solves=qp_solves, sqp_iterations=sqp,
                     timing=timing, prediction_gap=gap, terminal=report, fallback=fallback,
+                    warm_start_reset=warm_start_reset,
                     cost=paper_cost(X_nom, U_plan, x_bar, u_bar, self.Q, self.R,
                                     self.P_terminal, self.dt),
                     theta=theta_arr, x_bar=x_bar, u_bar=u_bar)

@@ -14,6 +14,12 @@ The agent applies the first planned input whether or not its stopping condition 
 negotiation), and until then an agent that is already close keeps tracking theta rather than
 switching its controller off. After the negotiation the quadcopter tracks the boat's measured
 platform position (``Observation.landing_target``), which is sensing, not a message.
+
+With ``resend = "ack"`` (off by default; see :mod:`sim.channel`) the agent also acknowledges
+every theta message it receives and re-broadcasts its own newest version after ``resend_after``
+steps without acknowledgements from every other agent. A failed QP is never an exception: the
+plan is the controller's fallback, and the report says when the controller, after
+``max_fallbacks`` consecutive fallbacks, forgot its warm start.
 """
 
 from __future__ import annotations
@@ -106,6 +112,9 @@ class AgentReport:
         Whether ``||y(t_k) - theta|| <= epsilon``.
     messages_applied
         Received messages that changed theta.
+    warm_start_reset
+        Whether this step's fallback was the ``max_fallbacks``-th in a row, after which the
+        controller forgets its warm start (primal, duals, cuts).
     timing
         Milliseconds: the plan's ``linearize, assemble, solve, predict, total`` plus ``trigger``
         (rendezvous check and update) and ``agent`` (the whole step).
@@ -122,6 +131,7 @@ class AgentReport:
     stop_met: bool
     messages_applied: int
     timing: dict[str, float]
+    warm_start_reset: bool = False
 
 
 class Agent:
@@ -141,10 +151,16 @@ class Agent:
         Admissible rendezvous points.
     alpha_policy
         ``"lemma2"``, ``"capped"`` or ``"fixed"`` (see :func:`sim.rendezvous.next_alpha`).
+    n_agents
+        Number of agents in the team (who must acknowledge a version).
+    resend, resend_after
+        Agreement mechanism under loss: ``"none"`` (the paper's) or ``"ack"``, and the steps
+        without full acknowledgement before a resend.
     """
 
     def __init__(self, index: int, mpc: MPC, theta: ArrayLike, *, eta: float, epsilon: float,
-                 theta_set: ThetaSet, alpha_policy: str = "lemma2") -> None:
+                 theta_set: ThetaSet, alpha_policy: str = "lemma2", n_agents: int = 1,
+                 resend: str = "none", resend_after: int = 3) -> None:
         self.index = int(index)
         self.mpc = mpc
         self.model = mpc.model
@@ -158,6 +174,12 @@ class Agent:
         self.negotiating = True
         self.stamp: tuple[int, int] = (-1, -1)
         self.last_report: AgentReport | None = None
+        self.n_agents = int(n_agents)
+        self.resend = resend
+        self.resend_after = int(resend_after)
+        self._unacked: set[int] = set()
+        self._last_broadcast = -1
+        self._acks_due: list[Message] = []
 
     @property
     def kind(self) -> str:
@@ -181,12 +203,36 @@ class Agent:
         if not self.negotiating:
             return 0
         for message in sorted(inbox, key=lambda m: m.stamp):
+            if message.kind == "ack":
+                if message.stamp == self.stamp:
+                    self._unacked.discard(message.sender)
+                continue
+            if self.resend == "ack":
+                self._acks_due.append(message)
             if message.stamp <= self.stamp:
                 continue
             self._move_theta(message.theta_array())
             self.stamp = message.stamp
+            self._unacked.clear()  # a newer version: its owner makes sure everyone has it
             applied += 1
         return applied
+
+    def _agreement_messages(self, step: int, t: float) -> tuple[Message, ...]:
+        """Acks of the messages received and a resend of the own newest version if due."""
+        if self.resend != "ack" or not self.negotiating:
+            self._acks_due.clear()
+            return ()
+        out = [Message(sender=self.index, t_sent=t, step=step, theta=m.theta, kind="ack",
+                       version=m.stamp, recipient=m.sender) for m in self._acks_due]
+        self._acks_due.clear()
+        if (self._unacked and self.stamp[1] == self.index
+                and step - self._last_broadcast >= self.resend_after):
+            out.append(Message(sender=self.index, t_sent=t, step=step,
+                               theta=(float(self.theta[0]), float(self.theta[1]),
+                                      float(self.theta[2])),
+                               version=self.stamp, resend=True))
+            self._last_broadcast = step
+        return tuple(out)
 
     def step(self, observation: Observation,
              inbox: Sequence[Message] = ()) -> tuple[FloatArray, tuple[Message, ...]]:
@@ -216,6 +262,10 @@ class Agent:
                                   step=observation.step,
                                   theta=(float(upd.theta[0]), float(upd.theta[1]),
                                          float(upd.theta[2]))),)
+                self._unacked = set(range(self.n_agents)) - {self.index}
+                self._last_broadcast = observation.step
+        outbox += self._agreement_messages(observation.step, observation.t)
+        reset = plan.warm_start_reset
         trigger_ms = 1e3 * (time.perf_counter() - t_trigger)
         y = self.model.C @ observation.x
         stop = stopping_met(y, theta_k, self.epsilon)
@@ -226,5 +276,7 @@ class Agent:
             theta=theta_k, theta_next=self.theta.copy(), alpha=alpha_k,
             alpha_exceeds=alpha_k > self.alpha_bar * (1 + 1e-12), plan=plan, V_o=V_o,
             triggered=triggered, updated=updated, stop_met=stop, messages_applied=applied,
-            timing=timing)
+            timing=timing, warm_start_reset=reset)
         return plan.first_input.copy(), outbox
+
+

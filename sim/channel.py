@@ -6,6 +6,13 @@ step ``k + min_delay + delay_steps``; the runner passes ``min_delay = 0`` in seq
 agents after the sender read it in the same step, Remark 2 of the paper) and ``min_delay = 1`` in
 parallel mode. The :class:`NetworkConfig` defaults to a perfect channel; its ``loss`` and
 ``duplicate`` probabilities are drawn from a seeded generator so that runs are reproducible.
+
+**Restoring agreement under loss** (``resend = "ack"``, off by default so that Algorithm 1 runs
+as published): every theta message carries its version ``(step, sender)``; a recipient answers
+each theta message with an acknowledgement of that version (unicast); the owner of the newest
+version (the agent that made it) re-broadcasts it after ``resend_after`` steps without an
+acknowledgement from every other agent, until all have acknowledged it or a newer version
+supersedes it. Resends and acknowledgements are counted in ``sent`` like any message.
 """
 
 from __future__ import annotations
@@ -16,6 +23,13 @@ import numpy as np
 
 from ltv_mpc.errors import bad_value
 from ltv_mpc.models.base import FloatArray
+
+#: Mechanisms that restore agreement on theta under message loss.
+RESEND_MODES = ("none", "ack")
+
+
+def _is_int(value: object) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -31,23 +45,36 @@ class NetworkConfig:
     duplicate
         Probability that a delivered message is delivered a second time one step later, [0, 1).
     seed
-        Seed of the generator that draws losses and duplicates.
+        Seed of the generator that draws losses and duplicates (integer >= 0).
+    resend
+        ``"none"`` (the paper's algorithm) or ``"ack"`` (versions, acknowledgements and
+        resends; see the module docstring).
+    resend_after
+        Steps without a full set of acknowledgements after which the newest version is sent
+        again (integer >= 1; used with ``resend = "ack"``).
     """
 
     delay_steps: int = 0
     loss: float = 0.0
     duplicate: float = 0.0
     seed: int = 0
+    resend: str = "none"
+    resend_after: int = 3
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.delay_steps, int) and self.delay_steps >= 0):
+        if not _is_int(self.delay_steps) or self.delay_steps < 0:
             raise bad_value("network.delay_steps", self.delay_steps, "an integer >= 0")
         for name in ("loss", "duplicate"):
             value = getattr(self, name)
-            if not (isinstance(value, float | int) and 0.0 <= value < 1.0):
+            if (isinstance(value, bool) or not isinstance(value, float | int)
+                    or not 0.0 <= value < 1.0):
                 raise bad_value(f"network.{name}", value, "a probability in [0, 1)")
-        if not isinstance(self.seed, int):
-            raise bad_value("network.seed", self.seed, "an integer")
+        if not _is_int(self.seed) or self.seed < 0:
+            raise bad_value("network.seed", self.seed, "an integer >= 0")
+        if self.resend not in RESEND_MODES:
+            raise bad_value("network.resend", self.resend, f"one of {', '.join(RESEND_MODES)}")
+        if not _is_int(self.resend_after) or self.resend_after < 1:
+            raise bad_value("network.resend_after", self.resend_after, "an integer >= 1")
 
     @property
     def perfect(self) -> bool:
@@ -57,7 +84,7 @@ class NetworkConfig:
 
 @dataclass(frozen=True, kw_only=True)
 class Message:
-    """A rendezvous-point message ``{sender, t_sent, theta}`` of Algorithm 1.
+    """A rendezvous-point message ``{sender, t_sent, theta}`` of Algorithm 1, or an ack.
 
     Attributes
     ----------
@@ -68,18 +95,37 @@ class Message:
     step
         Sampling step ``k`` of sending.
     theta
-        The new rendezvous point, metres, as a tuple of 3 floats.
+        The new rendezvous point, metres, as a tuple of 3 floats (for an ack: the theta of
+        the acknowledged version, not counted as payload).
+    kind
+        ``"theta"`` or ``"ack"`` (``resend = "ack"`` only).
+    version
+        The theta version ``(step, sender)`` carried or acknowledged; ``None`` for a fresh
+        update, whose version is ``(step, sender)``.
+    recipient
+        The only recipient (acks), or ``None`` for a broadcast.
+    resend
+        Whether this is a re-broadcast of an older version.
     """
 
     sender: int
     t_sent: float
     step: int
     theta: tuple[float, float, float]
+    kind: str = "theta"
+    version: tuple[int, int] | None = None
+    recipient: int | None = None
+    resend: bool = False
 
     @property
     def stamp(self) -> tuple[int, int]:
-        """Ordering key ``(step, sender)``: later steps, then higher senders, are newer."""
-        return (self.step, self.sender)
+        """Version ``(step, sender)`` of the theta: later steps, then higher senders, are newer."""
+        return self.version if self.version is not None else (self.step, self.sender)
+
+    @property
+    def is_update(self) -> bool:
+        """Whether this is an original theta update of Algorithm 1 (not a resend or ack)."""
+        return self.kind == "theta" and not self.resend
 
     def theta_array(self) -> FloatArray:
         """``theta`` as an array, shape (3,)."""
@@ -91,6 +137,9 @@ class ChannelCounters:
     """What the channel has carried so far."""
 
     sent: int = 0
+    updates: int = 0
+    resent: int = 0
+    acks: int = 0
     delivered: int = 0
     lost: int = 0
     duplicated: int = 0
@@ -124,13 +173,27 @@ class Channel:
         self._rng = np.random.default_rng(self.config.seed)
 
     def send(self, message: Message, *, min_delay: int = 0) -> None:
-        """Broadcast ``message`` to the other agents, due ``min_delay + delay_steps`` later."""
-        self.counters.sent += 1
-        self.counters.floats_sent += len(message.theta)
+        """Send ``message`` to its recipient or to all other agents.
+
+        It is due ``min_delay + delay_steps`` steps after ``message.step``; each copy is lost
+        with probability ``loss`` and, if not, delivered again one step later with
+        probability ``duplicate``.
+        """
+        c = self.counters
+        c.sent += 1
+        if message.kind == "ack":
+            c.acks += 1
+        else:
+            c.floats_sent += len(message.theta)
+            if message.resend:
+                c.resent += 1
+            else:
+                c.updates += 1
         self.log.append(message)
         due = message.step + int(min_delay) + self.config.delay_steps
         for recipient in range(self.n_agents):
-            if recipient == message.sender:
+            if recipient == message.sender or (message.recipient is not None
+                                               and recipient != message.recipient):
                 continue
             if self.config.loss > 0.0 and self._rng.random() < self.config.loss:
                 self.counters.lost += 1

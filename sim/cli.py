@@ -4,27 +4,84 @@
     Run a scenario in closed loop and write its outputs (see :mod:`sim.results`).
 ``ltv-mpc scenarios [--show NAME]``
     List the built-in scenarios, or print one as TOML.
+``ltv-mpc campaign --runs N --seed S [--out DIR] [--workers W] [--duration D] ...``
+    A seeded soak of random scenarios (:mod:`sim.campaign`): ``campaign.csv`` and a summary.
+``ltv-mpc loss-sweep [SCENARIO] [--losses 0,0.1,...] [--seeds K] [--workers W] [--json FILE]``
+    Landing rate, messages and theta disagreement per loss probability, without and with the
+    acknowledgement mechanism (``resend = "ack"``).
 ``ltv-mpc terminal ...``, ``ltv-mpc bench ...``
     Terminal-set report and timing benchmark (other packages; imported on use).
 
-A user error prints one line ``ltv-mpc: error: <message>`` on stderr and exits with code 2.
+A user error (bad flag, bad scenario) prints one line ``ltv-mpc: error: <message>`` on stderr
+and exits with code 2, without a traceback. A run that fails (non-finite plant state) prints
+one line and exits with code 1, its outputs up to the failure written; Ctrl-C exits with 130.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import NoReturn
 
-from ltv_mpc.errors import LtvMpcError
+from ltv_mpc.errors import LtvMpcError, SimulationError
 
 PROG = "ltv-mpc"
 
 
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line on stderr and exit code 2."""
+
+    def error(self, message: str) -> NoReturn:
+        sys.stderr.write(f"{PROG}: error: {message}\n")
+        raise SystemExit(2)
+
+
+def _int_at_least(low: int) -> Callable[[str], int]:
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = low - 1
+        if value < low:
+            raise argparse.ArgumentTypeError(f"got {text!r}, expected an integer >= {low}")
+        return value
+    return parse
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"got {text!r}, expected a positive number")
+    return value
+
+
+def _probability(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not 0.0 <= value < 1.0:
+        raise argparse.ArgumentTypeError(f"got {text!r}, expected a probability in [0, 1)")
+    return value
+
+
+def _probabilities(text: str) -> list[float]:
+    try:
+        return [_probability(v) for v in text.split(",")]
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"got {text!r}, expected comma-separated "
+                                         "probabilities in [0, 1)") from None
+
+
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog=PROG, description="Event-triggered distributed MPC "
-                                     "rendezvous of a quadcopter landing on a boat.")
+    parser = _Parser(prog=PROG, description="Event-triggered distributed MPC "
+                     "rendezvous of a quadcopter landing on a boat.")
     sub = parser.add_subparsers(dest="command", required=True)
     sim = sub.add_parser("simulate", help="run a scenario in closed loop")
     sim.add_argument("scenario", help="built-in name or TOML file")
@@ -37,6 +94,32 @@ def _parser() -> argparse.ArgumentParser:
     sim.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     scen = sub.add_parser("scenarios", help="list the built-in scenarios")
     scen.add_argument("--show", metavar="NAME", help="print a scenario (or a file) as TOML")
+    camp = sub.add_parser("campaign", help="seeded soak of random scenarios")
+    camp.add_argument("--runs", type=_int_at_least(1), required=True, help="number of runs")
+    camp.add_argument("--seed", type=_int_at_least(0), default=0, help="campaign seed")
+    camp.add_argument("--out", type=Path, help="output directory "
+                      "(default runs/campaign-<seed>-<time>/)")
+    camp.add_argument("--workers", type=_int_at_least(1), default=2,
+                      help="worker processes (default 2; 1 runs in this process)")
+    camp.add_argument("--duration", type=_positive_float, default=20.0,
+                      help="simulated seconds per run (default 20)")
+    camp.add_argument("--max-wind", type=_positive_float, default=8.0,
+                      help="largest wind acceleration, m/s^2 (default 8)")
+    camp.add_argument("--max-loss", type=_probability, default=0.3,
+                      help="largest message-loss probability (default 0.3)")
+    camp.add_argument("--resend", choices=("none", "ack"), default="none",
+                      help="agreement mechanism under loss (default none, the paper's)")
+    camp.add_argument("--json", dest="json_path", help="also write the summary to FILE "
+                      "('-' for stdout)")
+    sweep = sub.add_parser("loss-sweep", help="landing and agreement against message loss")
+    sweep.add_argument("scenario", nargs="?", default="wind", help="built-in or TOML file "
+                       "(default wind)")
+    sweep.add_argument("--losses", type=_probabilities, default=[0.0, 0.1, 0.3, 0.5],
+                       help="comma-separated loss probabilities (default 0,0.1,0.3,0.5)")
+    sweep.add_argument("--seeds", type=_int_at_least(1), default=5,
+                       help="network seeds per loss (default 5)")
+    sweep.add_argument("--workers", type=_int_at_least(1), default=2)
+    sweep.add_argument("--json", dest="json_path", help="also write the rows to FILE")
     sub.add_parser("terminal", help="terminal-set report", add_help=False)
     sub.add_parser("bench", help="timing benchmark", add_help=False)
     return parser
@@ -80,19 +163,70 @@ def _scenarios(args: argparse.Namespace) -> int:
     return 0
 
 
+def _campaign(args: argparse.Namespace) -> int:
+    from sim.campaign import CampaignConfig, default_campaign_dir, make_executor, run_campaign
+    from sim.results import dumps_json
+
+    config = CampaignConfig(runs=args.runs, seed=args.seed, duration=args.duration,
+                            max_wind=args.max_wind, max_loss=args.max_loss, resend=args.resend)
+    out = args.out if args.out is not None else default_campaign_dir(args.seed)
+    result = run_campaign(config, out_dir=out, executor=make_executor(args.workers),
+                          progress=True)
+    s = result.summary
+    if args.json_path == "-":
+        print(dumps_json(s, indent=2))
+    else:
+        if args.json_path:
+            Path(args.json_path).write_text(dumps_json(s, indent=2) + "\n", encoding="utf-8")
+        print(f"campaign seed {args.seed}: {s['landed']}/{s['runs_done']} landed, "
+              f"{s['errors']} errors, {s['fallback_steps']} fallback steps; outputs in {out}")
+    return 0
+
+
+def _loss_sweep(args: argparse.Namespace) -> int:
+    from sim.analysis import format_table
+    from sim.campaign import loss_sweep, make_executor, sweep_table
+    from sim.results import dumps_json
+    from sim.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    rows = loss_sweep(scenario, args.losses, range(args.seeds),
+                      executor=make_executor(args.workers))
+    table = sweep_table(rows)
+    if args.json_path:
+        Path(args.json_path).write_text(dumps_json({"rows": rows, "table": table}, indent=2)
+                                        + "\n", encoding="utf-8")
+    print(format_table(table))
+    return 0
+
+
+_COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
+    "simulate": _simulate, "scenarios": _scenarios, "campaign": _campaign,
+    "loss-sweep": _loss_sweep}
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``ltv-mpc``; returns the exit code."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] in ("terminal", "bench"):
         return _delegate(argv[0], argv[1:])
-    args = _parser().parse_args(argv)
     try:
-        if args.command == "simulate":
-            return _simulate(args)
-        return _scenarios(args)
+        args = _parser().parse_args(argv)
+    except SystemExit as exc:  # --help (0) or a bad flag (2, one line already printed)
+        return int(exc.code or 0) if not isinstance(exc.code, str) else 2
+    try:
+        return _COMMANDS[args.command](args)
+    except SimulationError as exc:
+        print(f"{PROG}: run failed: {exc} (the steps up to the failure are saved)",
+              file=sys.stderr)
+        return 1
     except (LtvMpcError, FileNotFoundError) as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted (completed steps and an incomplete summary are saved)",
+              file=sys.stderr)
+        return 130
 
 
 def _delegate(command: str, rest: list[str]) -> int:

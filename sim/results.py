@@ -76,6 +76,7 @@ def step_record(k: int, t: float, negotiating: bool, states: list[FloatArray],
             "alpha_exceeds": r.alpha_exceeds, "V_o": r.V_o, "triggered": r.triggered,
             "updated": r.updated, "stop_met": r.stop_met, "status": p.status.value,
             "iterations": p.iterations, "fallback": p.fallback,
+            "warm_start_reset": r.warm_start_reset,
             "y_hat_T": p.nominal_outputs[-1], "prediction_gap": p.prediction_gap,
             "terminal": {"hard_satisfied": p.terminal.hard_satisfied,
                          "miss": p.terminal.miss, "distance": p.terminal.distance,
@@ -85,7 +86,9 @@ def step_record(k: int, t: float, negotiating: bool, states: list[FloatArray],
         })
     return {"k": k, "t": t, "negotiating": negotiating,
             "messages": [{"sender": m.sender, "t_sent": m.t_sent, "step": m.step,
-                          "theta": list(m.theta)} for m in messages],
+                          "theta": list(m.theta), "kind": m.kind,
+                          "version": None if m.version is None else list(m.version),
+                          "recipient": m.recipient, "resend": m.resend} for m in messages],
             "agents": agents}
 
 
@@ -118,14 +121,18 @@ class Trace:
     ``agent{i}_u`` (K, nu), ``agent{i}_theta`` (K, 3) (used in the OCP), ``agent{i}_alpha``
     (K,), ``agent{i}_alpha_bar`` (), ``agent{i}_alpha_exceeds`` (K,), ``agent{i}_y_hat_T``
     (K, 3) (end of the nominal rollout), ``agent{i}_V_o`` (K,), ``agent{i}_triggered``,
-    ``_updated``, ``_stop_met``, ``_fallback``, ``_hard_satisfied`` (K,) booleans,
+    ``_updated``, ``_stop_met``, ``_fallback``, ``_warm_start_reset``, ``_hard_satisfied`` (K,)
+    booleans,
     ``agent{i}_terminal_miss`` (K,), ``agent{i}_status`` (K,) strings,
     ``agent{i}_iterations`` (K,), ``agent{i}_prediction_gap`` (K,),
     ``agent{i}_timing_<phase>`` (K,) ms for the phases of :data:`TIMING_KEYS`,
     ``agent{i}_disturbance`` (K, nx) ``w(t_k)``, ``agent{i}_pred0_outputs`` (N + 1, 3) (the
     t0 nominal prediction); messages ``msg_step``, ``msg_sender`` (n,), ``msg_t`` (n,),
     ``msg_theta`` (n, 3); winds ``wind_agent``, ``wind_start``, ``wind_stop`` (w,),
-    ``wind_acceleration`` (w, 3); and ``negotiating`` (K,).
+    ``wind_acceleration`` (w, 3); ``negotiating`` (K,); and ``theta_disagreement`` (K,), the
+    largest distance between two agents' theta copies after each step (0 after negotiation).
+    The message arrays hold the original theta updates only (no resends, no acks). A run
+    stopped inside a plant step has ``nan`` as its last state.
     """
 
     def __init__(self, kinds: list[str]) -> None:
@@ -152,6 +159,7 @@ class Trace:
                       "alpha_exceeds": r.alpha_exceeds, "y_hat_T": p.nominal_outputs[-1],
                       "V_o": r.V_o, "triggered": r.triggered, "updated": r.updated,
                       "stop_met": r.stop_met, "fallback": p.fallback,
+                      "warm_start_reset": r.warm_start_reset,
                       "hard_satisfied": p.terminal.hard_satisfied,
                       "terminal_miss": p.terminal.miss, "status": p.status.value,
                       "iterations": p.iterations, "prediction_gap": p.prediction_gap,

@@ -27,16 +27,18 @@ counted over the negotiation steps of the same run.
 
 from __future__ import annotations
 
+import dataclasses
 import datetime
 import logging
 import sys
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ltv_mpc.faults import inject_faults
 from ltv_mpc.models.base import FloatArray, Model
 from sim import results
 from sim.agent import Agent, AgentReport, Observation, build_controller, make_model
@@ -44,7 +46,7 @@ from sim.channel import Channel, Message, PeriodicBaseline
 from sim.disturbances import AgentDisturbance, Gust, Term, Wind
 from sim.plant import plant_step
 from sim.rendezvous import ThetaSet, initial_theta, on_platform
-from sim.scenario import AgentSpec, Scenario, dumps
+from sim.scenario import AgentSpec, Scenario, dumps, initial_state
 
 logger = logging.getLogger(__name__)
 
@@ -84,20 +86,6 @@ class RunResult:
     arrays: dict[str, np.ndarray]
     messages: tuple[Message, ...]
     out_dir: Path | None
-
-
-def initial_state(model: Model, spec: AgentSpec) -> FloatArray:
-    """The agent's state at ``t0`` from its position, velocity and yaw."""
-    x = np.zeros(model.nx)
-    if model.kind == "quadcopter":
-        x[0:3] = spec.position
-        x[3:6] = spec.velocity
-        x[8] = spec.yaw
-    else:
-        x[0:2] = spec.position[:2]
-        x[2] = spec.yaw
-        x[3:5] = spec.velocity[:2]
-    return x
 
 
 def build_disturbances(scenario: Scenario, models: list[Model]) -> list[AgentDisturbance]:
@@ -144,7 +132,8 @@ def run_scenario(scenario: Scenario, *, solver: str | None = None, terminal: str
         Overrides of the scenario's solver and terminal mode.
     out_dir
         Directory to write ``scenario.toml``, ``steps.jsonl`` (as the run goes),
-        ``trajectories.npz`` and ``summary.json`` into; ``None`` writes nothing.
+        ``trajectories.npz`` and ``summary.json`` into; ``None`` writes nothing. Every file is
+        written inside it under a fixed name.
     progress
         Show a tqdm progress bar on stderr when it is a terminal (silent otherwise, and when
         tqdm is not installed).
@@ -154,6 +143,14 @@ def run_scenario(scenario: Scenario, *, solver: str | None = None, terminal: str
     Returns
     -------
     RunResult
+
+    Raises
+    ------
+    SimulationError
+        If a plant state becomes non-finite. As for any exception (``KeyboardInterrupt``
+        included), the completed steps are on disk in ``steps.jsonl`` and ``summary.json`` and
+        ``trajectories.npz`` are written with ``"complete": false`` and the reason before the
+        exception propagates.
     """
     changes = {k: v for k, v in (("solver", solver), ("terminal", terminal)) if v is not None}
     if changes:
@@ -164,87 +161,158 @@ def run_scenario(scenario: Scenario, *, solver: str | None = None, terminal: str
     states = [initial_state(m, a) for m, a in zip(models, s.agents, strict=True)]
     theta0 = initial_theta([m.C @ x for m, x in zip(models, states, strict=True)],
                            [a.weight for a in s.agents], theta_set)
-    agents = [Agent(i, build_controller(m, horizon=s.horizon, dt=s.dt, Q=a.Q_diagonal,
-                                        R=a.R_diagonal, terminal=s.terminal, solver=s.solver),
-                    theta0, eta=s.eta, epsilon=s.epsilon, theta_set=theta_set,
-                    alpha_policy=s.alpha_policy)
+    agents = [_make_agent(s, i, m, a, theta0, theta_set)
               for i, (m, a) in enumerate(zip(models, s.agents, strict=True))]
-    disturbances = build_disturbances(s, models)
-    channel = Channel(len(agents), s.network)
-    min_delay = 0 if s.mode == "sequential" else 1
-    boats = [i for i, m in enumerate(models) if m.kind == "boat"]
-    quads = [i for i, m in enumerate(models) if m.kind == "quadcopter"]
-    n_steps = round(s.duration / s.dt)
-
+    loop = _Loop(s, models, agents, states, theta0, Channel(len(agents), s.network))
     out = Path(out_dir) if out_dir is not None else None
-    writer = None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         (out / "scenario.toml").write_text(dumps(s), encoding="utf-8")
-        writer = results.StepWriter(out / "steps.jsonl")
-    trace = results.Trace([m.kind for m in models])
-    bar = _progress_bar(n_steps, s.name) if progress else None
-
-    negotiating = True
-    negotiation_steps = 0
-    rendezvous_k: int | None = None
-    touchdown: dict[str, Any] | None = None
-    theta_negotiated = theta0.copy()
-    k = 0
+        results.write_summary(out / "summary.json", {"scenario": s.name, "complete": False,
+                                                     "incomplete_reason": "running"})
+        loop.writer = results.StepWriter(out / "steps.jsonl")
+    bar = _progress_bar(loop.n_steps, s.name) if progress else None
     try:
-        for k in range(n_steps):
-            t = round(k * s.dt, 9)
-            target = None
-            if not negotiating and boats:
-                b = states[boats[0]]
-                target = np.array([b[0], b[1], s.platform_height])
-            sent, reports, inputs = _agents_step(agents, channel, states, k, t, target, quads,
-                                                 s.mode, min_delay)
-            step_negotiating = negotiating
-            if negotiating:
-                negotiation_steps += 1
-                if all(r.stop_met for r in reports):
-                    negotiating = False
-                    rendezvous_k = k
-                    theta_negotiated = agents[0].theta.copy()
-                    for agent in agents:
-                        agent.end_negotiation()
-            w_k = [d(np.array([t]))[0] for d in disturbances]
-            trace.add(t, step_negotiating, states, inputs, reports, w_k)
-            if writer is not None:
-                writer.write(results.step_record(k, t, step_negotiating, states, inputs,
-                                                 reports, sent))
-            states = [plant_step(m, x, u, t, s.dt, d, substeps=s.substeps,
-                                 integrator=s.integrator)
-                      for m, x, u, d in zip(models, states, inputs, disturbances, strict=True)]
-            if on_step is not None:
-                on_step(StepInfo(k=k, t=t, steps_total=n_steps, negotiating=step_negotiating,
-                                 reports=tuple(reports), messages=tuple(sent)))
+        loop.run(on_step, bar)
+    except BaseException as exc:
+        loop.close(bar)
+        reason = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+        summary, arrays = loop.finish(incomplete_reason=reason)
+        if out is not None:
+            _save(out, arrays, summary)
+        logger.error("%s: run stopped at step %d: %s", s.name, loop.k, reason)
+        raise
+    loop.close(bar)
+    summary, arrays = loop.finish()
+    if out is not None:
+        _save(out, arrays, summary)
+    return RunResult(scenario=s, summary=summary, arrays=arrays,
+                     messages=tuple(loop.channel.log), out_dir=out)
+
+
+def _make_agent(s: Scenario, i: int, model: Model, spec: AgentSpec, theta0: FloatArray,
+                theta_set: ThetaSet) -> Agent:
+    mpc = build_controller(model, horizon=s.horizon, dt=s.dt, Q=spec.Q_diagonal,
+                           R=spec.R_diagonal, terminal=s.terminal, solver=s.solver)
+    if s.faults is not None:
+        inject_faults(mpc, replace(s.faults, seed=s.faults.seed + i))
+    return Agent(i, mpc, theta0, eta=s.eta, epsilon=s.epsilon, theta_set=theta_set,
+                 alpha_policy=s.alpha_policy, n_agents=len(s.agents),
+                 resend=s.network.resend, resend_after=s.network.resend_after)
+
+
+def _save(out: Path, arrays: dict[str, np.ndarray], summary: dict[str, Any]) -> None:
+    results.save_arrays(out / "trajectories.npz", arrays)
+    results.write_summary(out / "summary.json", summary)
+
+
+def theta_disagreement(agents: list[Agent]) -> float:
+    """Largest distance between two agents' copies of theta, in metres."""
+    thetas = [a.theta for a in agents]
+    return max((float(np.linalg.norm(a - b)) for i, a in enumerate(thetas)
+                for b in thetas[i + 1:]), default=0.0)
+
+
+class _Loop:
+    """State of one closed-loop run, so that an interrupted run can still be summarized."""
+
+    def __init__(self, s: Scenario, models: list[Model], agents: list[Agent],
+                 states: list[FloatArray], theta0: FloatArray, channel: Channel) -> None:
+        self.s, self.models, self.agents, self.states = s, models, agents, states
+        self.theta0, self.channel = theta0, channel
+        self.disturbances = build_disturbances(s, models)
+        self.min_delay = 0 if s.mode == "sequential" else 1
+        self.boats = [i for i, m in enumerate(models) if m.kind == "boat"]
+        self.quads = [i for i, m in enumerate(models) if m.kind == "quadcopter"]
+        self.n_steps = round(s.duration / s.dt)
+        self.writer: results.StepWriter | None = None
+        self.trace = results.Trace([m.kind for m in models])
+        self.negotiating = True
+        self.negotiation_steps = 0
+        self.rendezvous_k: int | None = None
+        self.touchdown: dict[str, Any] | None = None
+        self.theta_negotiated = theta0.copy()
+        self.disagreement: list[float] = []
+        self.k = 0
+        self.stepped = False  # whether the plants of step k have been integrated
+
+    def run(self, on_step: Callable[[StepInfo], None] | None, bar: Any) -> None:
+        """Steps 0, 1, ... until touchdown or the end of the scenario."""
+        s = self.s
+        for k in range(self.n_steps):
+            self.k, self.stepped = k, False
+            self.step(k, round(k * s.dt, 9), on_step)
             if bar is not None:
                 bar.update(1)
-            touchdown = _touchdown(s, models, states, quads, boats, round(t + s.dt, 9))
-            if touchdown is not None:
+            self.touchdown = _touchdown(s, self.models, self.states, self.quads, self.boats,
+                                        round((k + 1) * s.dt, 9))
+            if self.touchdown is not None:
                 break
-    finally:
-        if writer is not None:
-            writer.close()
+
+    def step(self, k: int, t: float, on_step: Callable[[StepInfo], None] | None) -> None:
+        """One sampling step: agents, rendezvous check, records, plants."""
+        s, agents = self.s, self.agents
+        target = None
+        if not self.negotiating and self.boats:
+            b = self.states[self.boats[0]]
+            target = np.array([b[0], b[1], s.platform_height])
+        sent, reports, inputs = _agents_step(agents, self.channel, self.states, k, t, target,
+                                             self.quads, s.mode, self.min_delay)
+        step_negotiating = self.negotiating
+        self.disagreement.append(theta_disagreement(agents) if step_negotiating else 0.0)
+        if self.negotiating:
+            self.negotiation_steps += 1
+            if all(r.stop_met for r in reports):
+                self.negotiating = False
+                self.rendezvous_k = k
+                self.theta_negotiated = agents[0].theta.copy()
+                for agent in agents:
+                    agent.end_negotiation()
+        w_k = [d(np.array([t]))[0] for d in self.disturbances]
+        self.trace.add(t, step_negotiating, self.states, inputs, reports, w_k)
+        if self.writer is not None:
+            self.writer.write(results.step_record(k, t, step_negotiating, self.states, inputs,
+                                                  reports, sent))
+        self.states = [plant_step(m, x, u, t, s.dt, d, substeps=s.substeps,
+                                  integrator=s.integrator)
+                       for m, x, u, d in zip(self.models, self.states, inputs,
+                                             self.disturbances, strict=True)]
+        self.stepped = True
+        if on_step is not None:
+            on_step(StepInfo(k=k, t=t, steps_total=self.n_steps, negotiating=step_negotiating,
+                             reports=tuple(reports), messages=tuple(sent)))
+
+    def close(self, bar: Any) -> None:
+        """Close the step file and the progress bar."""
+        if self.writer is not None:
+            self.writer.close()
         if bar is not None:
             bar.close()
-    if negotiating:
-        theta_negotiated = agents[0].theta.copy()
-    final_t = round((k + 1) * s.dt, 9)
-    winds = [(w.agent, w.start, w.stop, np.asarray(w.acceleration)) for w in s.winds]
-    arrays = trace.arrays(final_t, states, channel.log, winds,
-                          [a.alpha_bar for a in agents])
-    baseline = PeriodicBaseline(n_agents=len(agents), horizon_steps=agents[0].mpc.N,
-                                steps=negotiation_steps)
-    summary = summarize(s, arrays, models, agents, channel, baseline, theta0, theta_negotiated,
-                        rendezvous_k, touchdown)
-    if out is not None:
-        results.save_arrays(out / "trajectories.npz", arrays)
-        results.write_summary(out / "summary.json", summary)
-    return RunResult(scenario=s, summary=summary, arrays=arrays,
-                     messages=tuple(channel.log), out_dir=out)
+
+    def finish(self, incomplete_reason: str | None = None) -> tuple[dict[str, Any],
+                                                                    dict[str, np.ndarray]]:
+        """Summary and arrays of the steps recorded so far."""
+        s, agents = self.s, self.agents
+        steps = self.trace.steps
+        final_states = list(self.states)
+        if steps > self.k and not self.stepped:
+            # the failure came after step k was recorded, inside the plant step: x(t_{k+1})
+            # is unknown
+            final_states = [np.full(m.nx, np.nan) for m in self.models]
+        final_t = round(steps * s.dt, 9)
+        if self.negotiating:
+            self.theta_negotiated = agents[0].theta.copy()
+        winds = [(w.agent, w.start, w.stop, np.asarray(w.acceleration)) for w in s.winds]
+        updates = [m for m in self.channel.log if m.is_update]
+        arrays = self.trace.arrays(final_t, final_states, updates, winds,
+                                   [a.alpha_bar for a in agents])
+        arrays["theta_disagreement"] = np.array(self.disagreement[:steps], dtype=float)
+        baseline = PeriodicBaseline(n_agents=len(agents), horizon_steps=agents[0].mpc.N,
+                                    steps=self.negotiation_steps)
+        summary = summarize(s, arrays, self.models, agents, self.channel, baseline,
+                            self.theta0, self.theta_negotiated, self.rendezvous_k,
+                            self.touchdown, incomplete_reason=incomplete_reason)
+        return summary, arrays
 
 
 def _agents_step(agents: list[Agent], channel: Channel, states: list[FloatArray], k: int,
@@ -293,17 +361,45 @@ def _stats(values: np.ndarray) -> dict[str, float]:
             "max": float(np.max(v))}
 
 
+def failure_reason(summary: dict[str, Any]) -> str | None:
+    """Why a run did not land, in words (``None`` when it landed)."""
+    if summary.get("landed"):
+        return None
+    if not summary.get("complete", True):
+        return f"incomplete: {summary.get('incomplete_reason')}"
+    if summary.get("touchdown"):
+        if not summary.get("rendezvous"):
+            return (f"touched down off the platform before rendezvous (offset "
+                    f"{summary['landing_offset_xy']:.2f} m)")
+        return f"touched down off the platform (offset {summary['landing_offset_xy']:.2f} m)"
+    if not summary.get("rendezvous"):
+        return "no rendezvous within the duration"
+    return "rendezvous but no touchdown within the duration"
+
+
 def summarize(s: Scenario, arrays: dict[str, np.ndarray], models: list[Model],
               agents: list[Agent], channel: Channel, baseline: PeriodicBaseline,
               theta0: FloatArray, theta_final: FloatArray, rendezvous_k: int | None,
-              touchdown: dict[str, Any] | None) -> dict[str, Any]:
+              touchdown: dict[str, Any] | None, *,
+              incomplete_reason: str | None = None) -> dict[str, Any]:
     """The run summary written to ``summary.json``.
 
     ``step_ms`` is the wall time of all agents' Algorithm-1 work in one step (the sum of their
     ``agent`` timings) over the steps after the first; ``first_step_ms`` is the cold start.
+    ``complete`` is false when the run was stopped by an exception (``incomplete_reason``);
+    ``failure_reason`` says why a run did not land. ``messages_sent`` counts every message,
+    the agreement mechanism's resends and acks included (also counted apart).
+    ``theta_disagreement_max`` is the largest distance between two agents' copies of theta at
+    the end of a negotiation step, ``disagreement_steps`` the steps where it exceeded 1 mm.
     """
     M = len(agents)
+    if len(arrays["t"]) <= 1:
+        return {"scenario": s.name, "complete": incomplete_reason is None,
+                "incomplete_reason": incomplete_reason, "steps": 0, "landed": False,
+                "rendezvous": False, "touchdown": False,
+                "failure_reason": f"incomplete: {incomplete_reason}"}
     K = len(arrays["t"]) - 1
+    disagreement = arrays["theta_disagreement"]
     usable = all(bool(np.all(np.isin(arrays[f"agent{i}_status"],
                                      ("solved", "solved_inaccurate")))) for i in range(M))
     fallback = int(sum(np.sum(arrays[f"agent{i}_fallback"]) for i in range(M)))
@@ -321,6 +417,8 @@ def summarize(s: Scenario, arrays: dict[str, np.ndarray], models: list[Model],
             "alpha_max": float(np.max(arrays[f"agent{i}_alpha"])),
             "alpha_exceeds_steps": int(np.sum(arrays[f"agent{i}_alpha_exceeds"])),
             "theta_updates": int(np.sum(arrays[f"agent{i}_updated"])),
+            "fallback_steps": int(np.sum(arrays[f"agent{i}_fallback"])),
+            "warm_start_resets": int(np.sum(arrays[f"agent{i}_warm_start_reset"])),
             "terminal_violated_steps": int(np.sum(~arrays[f"agent{i}_hard_satisfied"])),
             "max_terminal_miss": float(np.max(arrays[f"agent{i}_terminal_miss"])),
             "step_ms": _stats(arrays[f"agent{i}_timing_agent"][1:]),
@@ -330,8 +428,10 @@ def summarize(s: Scenario, arrays: dict[str, np.ndarray], models: list[Model],
     msg_theta = arrays["msg_theta"]
     path_length = float(np.sum(np.linalg.norm(np.diff(np.vstack([theta0, msg_theta]), axis=0),
                                               axis=1))) if len(msg_theta) else 0.0
-    return {
+    c = channel.counters
+    summary = {
         "scenario": s.name,
+        "complete": incomplete_reason is None, "incomplete_reason": incomplete_reason,
         "terminal": s.terminal, "solver": s.solver, "mode": s.mode,
         "alpha_policy": s.alpha_policy,
         "rendezvous": rendezvous_k is not None,
@@ -348,6 +448,12 @@ def summarize(s: Scenario, arrays: dict[str, np.ndarray], models: list[Model],
         "theta_path_length": path_length,
         "theta_updates": len(msg_theta),
         "messages_sent": messages,
+        "messages_updates": c.updates, "messages_resent": c.resent, "messages_acks": c.acks,
+        "messages_lost": c.lost, "messages_duplicated": c.duplicated,
+        "network": dataclasses.asdict(s.network),
+        "theta_disagreement_max": float(np.max(disagreement)) if len(disagreement) else 0.0,
+        "disagreement_steps": int(np.sum(disagreement > 1e-3)),
+        "theta_disagreement_final": theta_disagreement(agents),
         "messages_periodic": baseline.messages,
         "message_ratio": messages / baseline.messages if baseline.messages else None,
         "floats_sent": channel.counters.floats_sent,
@@ -355,11 +461,15 @@ def summarize(s: Scenario, arrays: dict[str, np.ndarray], models: list[Model],
         "feasible_all_steps": bool(usable and fallback == 0),
         "terminal_violated_steps": terminal_violated,
         "fallback_steps": fallback,
+        "warm_start_resets": int(sum(r["warm_start_resets"] for r in agent_rows)),
+        "solver_faults": None if s.faults is None else dataclasses.asdict(s.faults),
         "max_constraint_violation": violation,
         "step_ms": _stats(step_ms[1:]),
         "first_step_ms": float(step_ms[0]) if len(step_ms) else None,
         "agents": agent_rows,
     }
+    summary["failure_reason"] = failure_reason(summary)
+    return summary
 
 
 def _progress_bar(total: int, name: str) -> Any:

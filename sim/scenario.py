@@ -43,6 +43,18 @@ A scenario file::
     loss = 0.0
     duplicate = 0.0
     seed = 0
+    resend = "none"             # or "ack": versions, acknowledgements, resends (sim.channel)
+    resend_after = 3            # steps without every ack before a resend
+    [faults]                    # optional: injected QP failures (ltv_mpc.faults), per agent
+    every = 5                   # one solve in 5 fails
+    seed = 0                    # agent i uses seed + i
+    mode = "failed"             # "failed" | "max_iterations" | "infeasible" | "non_finite"
+
+Scenario files are data: they are parsed by :mod:`tomllib` and nothing in them is evaluated.
+``name`` must be a plain file name (letters, digits, ``._-``), so that the default output
+folder ``runs/<name>-<time>/`` stays under ``runs/``. Initial states must satisfy the state
+constraints of the model (speed, vertical speed), a quadcopter must start at or above the
+platform plane, and the solver must be a known backend name.
 
 Unknown keys and wrong values raise :class:`ltv_mpc.ConfigError` with a one-line message that
 names the key (``agent[1].kind: got 'car', expected one of boat, quadcopter``).
@@ -53,6 +65,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import re
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -60,7 +73,12 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ltv_mpc.errors import ConfigError
+from ltv_mpc.faults import FaultConfig
+from ltv_mpc.models.base import FloatArray, Model
+from sim.agent import make_model
 from sim.channel import NetworkConfig
 from sim.rendezvous import ALPHA_POLICIES
 
@@ -161,6 +179,7 @@ class Scenario:
     winds: tuple[WindSpec, ...] = ()
     gusts: tuple[GustSpec, ...] = ()
     network: NetworkConfig = field(default_factory=NetworkConfig)
+    faults: FaultConfig | None = None
 
     def __post_init__(self) -> None:
         _validate(self)
@@ -176,7 +195,37 @@ def _fail(key: str, value: object, expected: str) -> ConfigError:
     return ConfigError(f"{key}: got {value!r}, expected {expected}")
 
 
+def _shown(key: object) -> str:
+    """A key as written, quoted when it is not a plain name (keeps messages on one line)."""
+    text = str(key)
+    return text if text.replace("-", "_").isidentifier() else repr(text)
+
+
+_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9._-]*")
+
+
+def _numbers(value: Any) -> list[float] | None:
+    """The entries of a vector as floats, or ``None`` if they are not all real numbers."""
+    try:
+        items = list(value)
+    except TypeError:
+        return None
+    if not all(isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool)
+               for v in items):
+        return None
+    return [float(v) for v in items]
+
+
+def _finite_vector(key: str, value: Any, size: int) -> None:
+    vec = _numbers(value)
+    if vec is None or len(vec) != size or not all(math.isfinite(v) for v in vec):
+        shown = list(value) if isinstance(value, tuple) else value
+        raise _fail(key, shown, f"{size} finite numbers")
+
+
 def _validate(s: Scenario) -> None:
+    if not isinstance(s.name, str) or not _NAME.fullmatch(s.name) or len(s.name) > 100:
+        raise _fail("name", s.name, "a plain file name: letters, digits and ._- (at most 100)")
     for key in ("duration", "dt", "horizon", "eta", "epsilon", "platform_size",
                 "landing_tolerance"):
         value = getattr(s, key)
@@ -189,8 +238,18 @@ def _validate(s: Scenario) -> None:
                          ("alpha_policy", ALPHA_POLICIES), ("integrator", INTEGRATORS)):
         if getattr(s, key) not in allowed:
             raise _fail(key, getattr(s, key), f"one of {', '.join(allowed)}")
-    if not isinstance(s.solver, str) or not s.solver:
-        raise _fail("solver", s.solver, "a solver name")
+    from ltv_mpc.solvers.base import known_backends
+
+    if s.solver not in known_backends():
+        raise _fail("solver", s.solver, f"one of {', '.join(known_backends())}")
+    if not (isinstance(s.platform_height, float | int) and math.isfinite(s.platform_height)):
+        raise _fail("platform_height", s.platform_height, "a finite number")
+    if s.theta_box is not None:
+        _finite_vector("theta_box", s.theta_box, 4)
+    if not isinstance(s.network, NetworkConfig):
+        raise _fail("network", s.network, "a NetworkConfig")
+    if s.faults is not None and not isinstance(s.faults, FaultConfig):
+        raise _fail("faults", s.faults, "a FaultConfig or None")
     if not (isinstance(s.substeps, int) and s.substeps >= 1):
         raise _fail("substeps", s.substeps, "an integer >= 1")
     if s.theta_box is not None and (len(s.theta_box) != 4 or s.theta_box[0] > s.theta_box[1]
@@ -209,49 +268,95 @@ def _validate(s: Scenario) -> None:
     for kind, items in specs:
         for j, w in enumerate(items):
             key = f"{kind}[{j}]"
-            if not (isinstance(w.agent, int) and 0 <= w.agent < len(s.agents)):
-                raise _fail(f"{key}.agent", w.agent, f"an agent index in 0..{len(s.agents) - 1}")
-            if not (w.stop > w.start):
-                raise _fail(f"{key}.stop", w.stop, f"a time after start = {w.start}")
+            _validate_window(key, w, len(s.agents))
             vec = w.acceleration if isinstance(w, WindSpec) else w.std
             name = "acceleration" if isinstance(w, WindSpec) else "std"
-            if len(vec) != 3 or not all(math.isfinite(v) for v in vec):
-                raise _fail(f"{key}.{name}", list(vec), "3 finite numbers")
+            _finite_vector(f"{key}.{name}", vec, 3)
             if s.agents[w.agent].kind == "boat" and vec[2] != 0:
                 raise _fail(f"{key}.{name}", list(vec), "a zero z component on a boat")
+            if isinstance(w, GustSpec):
+                if not all(v >= 0 for v in vec):
+                    raise _fail(f"{key}.std", list(vec), "3 non-negative numbers")
+                if not (isinstance(w.tau, float | int) and math.isfinite(w.tau) and w.tau > 0):
+                    raise _fail(f"{key}.tau", w.tau, "a positive number")
+                if isinstance(w.seed, bool) or not isinstance(w.seed, int) or w.seed < 0:
+                    raise _fail(f"{key}.seed", w.seed, "an integer >= 0")
+
+
+def _validate_window(key: str, w: WindSpec | GustSpec, n_agents: int) -> None:
+    if isinstance(w.agent, bool) or not (isinstance(w.agent, int) and 0 <= w.agent < n_agents):
+        raise _fail(f"{key}.agent", w.agent, f"an agent index in 0..{n_agents - 1}")
+    if not (isinstance(w.start, float | int) and math.isfinite(w.start) and w.start >= 0):
+        raise _fail(f"{key}.start", w.start, "a finite time >= 0")
+    if not (isinstance(w.stop, float | int) and w.stop > w.start):
+        raise _fail(f"{key}.stop", w.stop, f"a time after start = {w.start}")
 
 
 def _validate_agent(key: str, a: AgentSpec, platform_height: float) -> None:
     if a.kind not in KINDS:
         raise _fail(f"{key}.kind", a.kind, f"one of {', '.join(sorted(KINDS))}")
     for name in ("position", "velocity"):
-        vec = getattr(a, name)
-        if len(vec) != 3 or not all(math.isfinite(v) for v in vec):
-            raise _fail(f"{key}.{name}", list(vec), "3 finite numbers")
+        _finite_vector(f"{key}.{name}", getattr(a, name), 3)
     if a.kind == "boat" and (a.position[2] != 0 or a.velocity[2] != 0):
         raise _fail(f"{key}.position", list(a.position),
                     "z = 0 for a boat (its output is [px, py, 0]), and vz = 0")
-    if not (math.isfinite(a.weight) and a.weight >= 0):
+    if not (isinstance(a.weight, float | int) and math.isfinite(a.weight) and a.weight >= 0):
         raise _fail(f"{key}.weight", a.weight, "a non-negative number")
-    if not math.isfinite(a.yaw):
+    if not (isinstance(a.yaw, float | int) and math.isfinite(a.yaw)):
         raise _fail(f"{key}.yaw", a.yaw, "a finite number")
     nx, nu = SIZES[a.kind]
     for name, size in (("Q", nx), ("R", nu)):
         diag = getattr(a, name)
-        if diag is not None and (len(diag) != size
-                                 or not all(math.isfinite(v) and v > 0 for v in diag)):
-            raise _fail(f"{key}.{name}", list(diag), f"{size} positive numbers (a diagonal)")
+        if diag is None:
+            continue
+        values = _numbers(diag)
+        if values is None or len(values) != size or not all(math.isfinite(v) and v > 0
+                                                            for v in values):
+            raise _fail(f"{key}.{name}", diag, f"{size} positive numbers (a positive-definite "
+                        "diagonal)")
+    if a.kind == "quadcopter" and a.position[2] < platform_height:
+        raise _fail(f"{key}.position", list(a.position),
+                    f"a height at or above the platform plane z = {platform_height}")
+    _validate_initial_state(key, a)
+
+
+def _validate_initial_state(key: str, a: AgentSpec) -> None:
+    """The initial state must satisfy the model's state constraints."""
+    model = make_model(a.kind)
+    x = initial_state(model, a)
+    for j in np.flatnonzero((x > model.x_upper) | (x < model.x_lower)):
+        raise _fail(f"{key}.velocity", list(a.velocity), f"a state inside the constraints "
+                    f"({j}: {model.x_lower[j]:g} <= x[{j}] <= {model.x_upper[j]:g})")
+    for c in model.norm_constraints:
+        if float(np.linalg.norm(x[list(c.indices)])) > c.bound:
+            raise _fail(f"{key}.velocity", list(a.velocity),
+                        f"{c.name} <= {c.bound:g} (a state inside the constraints)")
+
+
+def initial_state(model: Model, spec: AgentSpec) -> FloatArray:
+    """The agent's state at ``t0`` from its position, velocity and yaw."""
+    x = np.zeros(model.nx)
+    if model.kind == "quadcopter":
+        x[0:3] = spec.position
+        x[3:6] = spec.velocity
+        x[8] = spec.yaw
+    else:
+        x[0:2] = spec.position[:2]
+        x[2] = spec.yaw
+        x[3:5] = spec.velocity[:2]
+    return x
 
 
 # -- TOML ------------------------------------------------------------------------------------------
 
 _TOP_KEYS = {f.name for f in dataclasses.fields(Scenario)} - {"agents", "winds", "gusts",
-                                                              "network"}
+                                                              "network", "faults"}
 _TABLES = {"agent": (AgentSpec, "agents"), "wind": (WindSpec, "winds"),
            "gust": (GustSpec, "gusts")}
 _VECTORS = {"position", "velocity", "acceleration", "std", "Q", "R", "theta_box"}
-_INTS = {"agent", "seed", "substeps", "delay_steps"}
-_STRINGS = {"name", "kind", "terminal", "solver", "mode", "alpha_policy", "integrator"}
+_INTS = {"agent", "seed", "substeps", "delay_steps", "resend_after", "every"}
+_STRINGS = {"name", "kind", "terminal", "solver", "mode", "alpha_policy", "integrator",
+            "resend"}
 
 
 def _convert(key: str, name: str, value: Any) -> Any:
@@ -283,7 +388,7 @@ def _build(cls: type, key: str, table: Any) -> Any:
     kwargs = {}
     for name, value in table.items():
         if name not in fields_:
-            raise ConfigError(f"{key}.{name}: unknown key, expected one of "
+            raise ConfigError(f"{key}.{_shown(name)}: unknown key, expected one of "
                               f"{', '.join(sorted(fields_))}")
         kwargs[name] = _convert(f"{key}.{name}", name, value)
     missing = sorted(required - set(kwargs))
@@ -295,7 +400,7 @@ def _build(cls: type, key: str, table: Any) -> Any:
 def scenario_from_dict(data: Mapping[str, Any], *, default_name: str = "scenario") -> Scenario:
     """Build and validate a :class:`Scenario` from the parsed TOML tables."""
     kwargs: dict[str, Any] = {"name": default_name}
-    allowed = sorted(_TOP_KEYS | set(_TABLES) | {"network"})
+    allowed = sorted(_TOP_KEYS | set(_TABLES) | {"network", "faults"})
     for key, value in data.items():
         if key in _TABLES:
             cls, target = _TABLES[key]
@@ -304,10 +409,13 @@ def scenario_from_dict(data: Mapping[str, Any], *, default_name: str = "scenario
             kwargs[target] = tuple(_build(cls, f"{key}[{i}]", t) for i, t in enumerate(value))
         elif key == "network":
             kwargs["network"] = _build(NetworkConfig, "network", value)
+        elif key == "faults":
+            kwargs["faults"] = _build(FaultConfig, "faults", value)
         elif key in _TOP_KEYS:
             kwargs[key] = _convert(key, key, value)
         else:
-            raise ConfigError(f"{key}: unknown key, expected one of {', '.join(allowed)}")
+            raise ConfigError(f"{_shown(key)}: unknown key, expected one of "
+                              f"{', '.join(allowed)}")
     if "agents" not in kwargs:
         raise ConfigError("agent: missing, expected at least one [[agent]] table")
     return Scenario(**kwargs)
@@ -409,7 +517,7 @@ def dumps(scenario: Scenario) -> str:
     """The scenario as TOML text (loads back to an equal scenario)."""
     lines = [f"# ltv-mpc scenario {scenario.name!r}"]
     for f in dataclasses.fields(scenario):
-        if f.name in ("agents", "winds", "gusts", "network"):
+        if f.name in ("agents", "winds", "gusts", "network", "faults"):
             continue
         value = getattr(scenario, f.name)
         if value is not None:
@@ -417,6 +525,8 @@ def dumps(scenario: Scenario) -> str:
     for table, attr in (("agent", "agents"), ("wind", "winds"), ("gust", "gusts")):
         for obj in getattr(scenario, attr):
             lines += ["", f"[[{table}]]", *_table_lines(obj, skip_defaults=False)]
-    if not scenario.network.perfect:
+    if scenario.network != NetworkConfig():
         lines += ["", "[network]", *_table_lines(scenario.network, skip_defaults=False)]
+    if scenario.faults is not None:
+        lines += ["", "[faults]", *_table_lines(scenario.faults, skip_defaults=False)]
     return "\n".join(lines) + "\n"
