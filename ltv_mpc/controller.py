@@ -115,7 +115,8 @@ class Plan:
         Milliseconds: ``linearize`` (reference rollout and RK4 sensitivities), ``assemble``
         (writing the QP's values in place), ``solve`` (the backend's update, which for OSQP
         re-scales and refactors its KKT matrix, plus the solves), ``predict`` (nonlinear rollout
-        of the plan) and ``total`` (the whole call).
+        of the plan), ``cold_start`` (the conic cold-start SQP that seeds a cutting-plane backend,
+        0 otherwise) and ``total`` (the whole call).
     prediction_gap
         ``max_k ||C (x_k - x_hat_k)||``, in metres: how far the QP's linear prediction is from
         the nonlinear rollout of the same inputs.
@@ -463,14 +464,17 @@ class MPC:
         cold = self.memory.inputs is None
         seeded = None
         delegate = self._cold_start_delegate() if cold else None
+        cold_start_ms = 0.0
         if delegate is not None:
             seeded = delegate.solve(x0, theta_arr, alpha=alpha_k)
+            cold_start_ms = seeded.timing["total"]
             if not seeded.fallback:
                 self.memory.inputs = seeded.inputs
                 self.memory.nominal_terminal = seeded.nominal_states[-1]
                 cold = False
         U_ref = self._shifted_inputs(x_bar, u_bar) if seeded is None else seeded.inputs
-        timing = {"linearize": 0.0, "assemble": 0.0, "solve": 0.0, "predict": 0.0}
+        timing = {"linearize": 0.0, "assemble": 0.0, "solve": 0.0, "predict": 0.0,
+                  "cold_start": cold_start_ms}
         iterations = qp_solves = resolves = 0
         max_sqp = self.options.cold_start_iterations if cold else self.options.sqp_iterations
         proximal = self.options.cold_start_proximal if cold else self.options.proximal
