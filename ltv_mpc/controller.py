@@ -127,6 +127,10 @@ class Plan:
     warm_start_reset
         Whether this fallback was the ``max_fallbacks``-th in a row, after which the controller
         forgot its warm start (primal, duals, cuts); it also logs a warning.
+    solver
+        Backend that produced this plan: the chosen one, or the conic delegate (Clarabel) on a
+        step where a cutting-plane backend's terminal set was out of reach (see
+        ``MPCOptions.cold_start_solver``).
     cost
         The paper's cost (eq. 5, rectangle rule) of the nominal rollout, dimensionless.
     theta, x_bar, u_bar
@@ -147,6 +151,7 @@ class Plan:
     terminal: TerminalReport
     fallback: bool
     warm_start_reset: bool
+    solver: str
     cost: float
     theta: FloatArray
     x_bar: FloatArray
@@ -196,7 +201,10 @@ class MPCOptions:
         Backend of the cold-start SQP. ``"auto"``: Clarabel (exact cones) when the terminal set
         is the ellipsoid and the real-time backend is a pure QP solver, whose cutting planes
         converge too slowly for a cold start far from the set; otherwise the backend itself.
-        The converged cold-start plan then seeds the real-time loop of the chosen backend.
+        The converged cold-start plan then seeds the real-time loop of the chosen backend. The
+        same delegate also takes the real-time steps while the previous plan's terminal slack
+        is positive (the set out of reach), where ADMM converges slowly; ``Plan.solver`` says
+        which backend produced each plan.
     soft_terminal
         Whether the terminal constraint has the exact-penalty slack (recommended).
     slack_weight
@@ -294,6 +302,7 @@ class _Memory:
     cut_slots: list[int] = field(default_factory=list)
     next_slot: int = 0
     fresh_slots: list[int] = field(default_factory=list)
+    slack: float = 0.0
 
 
 class MPC:
@@ -462,10 +471,14 @@ class MPC:
         alpha_k = self.alpha_bar if alpha is None else _positive("alpha", alpha)
         x_bar, u_bar = self.model.steady_state(theta_arr)
         cold = self.memory.inputs is None
+        out_of_reach = self.memory.slack > self.options.cut_tolerance * alpha_k
+        if not cold and out_of_reach and self._cold_start_delegate() is not None:
+            return self._delegated_step(x0, theta_arr, alpha_k, t_start)
         seeded = None
         delegate = self._cold_start_delegate() if cold else None
         cold_start_ms = 0.0
         if delegate is not None:
+            delegate.reset()
             seeded = delegate.solve(x0, theta_arr, alpha=alpha_k)
             cold_start_ms = seeded.timing["total"]
             if not seeded.fallback:
@@ -542,6 +555,7 @@ class MPC:
             X_plan = X_nom
         self.memory.inputs = U_plan
         self.memory.nominal_terminal = X_nom[-1]
+        self.memory.slack = 0.0 if fallback or result.x is None else max(float(result.x[-1]), 0.0)
         t5 = time.perf_counter()
         timing["predict"] = 1e3 * (t5 - t4)
         timing["total"] = 1e3 * (t5 - t_start)
@@ -553,12 +567,33 @@ class MPC:
                     nominal_states=X_nom, nominal_outputs=X_nom @ C.T, status=result.status,
                     iterations=iterations, qp_solves=qp_solves, sqp_iterations=sqp,
                     timing=timing, prediction_gap=gap, terminal=report, fallback=fallback,
-                    warm_start_reset=warm_start_reset,
+                    warm_start_reset=warm_start_reset, solver=self.solver,
                     cost=paper_cost(X_nom, U_plan, x_bar, u_bar, self.Q, self.R,
                                     self.P_terminal, self.dt),
                     theta=theta_arr, x_bar=x_bar, u_bar=u_bar)
 
     # -- steps ---------------------------------------------------------------------------------
+    def _delegated_step(self, x0: FloatArray, theta: FloatArray, alpha: float,
+                        t_start: float) -> Plan:
+        """One real-time step on the conic delegate, used while the terminal set is out of reach.
+
+        With the exact-penalty slack active, the terminal multiplier equals ``slack_weight`` and
+        ADMM needs hundreds to thousands of iterations; the interior-point delegate solves the
+        same step (exact cone, same reference) in about ten. Back on the chosen backend as soon
+        as the plan reaches the set (slack zero).
+        """
+        delegate = self._delegate
+        assert delegate is not None
+        delegate.memory = _Memory(inputs=self.memory.inputs,
+                                  nominal_terminal=self.memory.nominal_terminal)
+        plan = delegate.solve(x0, theta, alpha=alpha)
+        self.memory.inputs = plan.inputs
+        self.memory.nominal_terminal = plan.nominal_states[-1]
+        self.memory.slack = plan.terminal.slack
+        timing = dict(plan.timing)
+        timing["total"] = 1e3 * (time.perf_counter() - t_start)
+        return replace(plan, timing=timing, solver=delegate.solver)
+
     def _cold_start_delegate(self) -> MPC | None:
         """The conic MPC that converges the cold start for a cutting-plane backend, if any."""
         choice = self.options.cold_start_solver
@@ -575,7 +610,6 @@ class MPC:
                                  terminal_weight=self.P_terminal, terminal_gain=self.K,
                                  alpha=self.alpha_bar, ingredients=self.ingredients,
                                  options=replace(self.options, cold_start_solver=choice))
-        self._delegate.reset()
         return self._delegate
 
     def _shifted_inputs(self, x_bar: FloatArray, u_bar: FloatArray) -> FloatArray:

@@ -106,16 +106,18 @@ def test_pattern_never_changes_and_solver_set_up_once(quad_setup):
     x = np.zeros(9)
     x[:3] = [4.0, 2.0, 5.0]
     theta = np.array([-0.67, -0.33, 0.0])
-    changed = 0
+    changed = own = 0
     last = A.data.copy()
     for k in range(40):
         plan = mpc.solve(x, theta + (0.1 * (k % 3)) * np.array([0, 1.0, 0]))
         x = rollout(model, x, plan.inputs[:1], 0.1)[1]
-        changed += int(not np.array_equal(last, A.data))
+        if plan.solver == "osqp":  # not a step taken by the conic delegate
+            own += 1
+            changed += int(not np.array_equal(last, A.data))
         last = A.data.copy()
     after = (A.indptr, A.indices, P.indptr, P.indices)
     for b, a in zip(before, after, strict=True):
         np.testing.assert_array_equal(b, a)
     assert (id(A.data), id(P.data)) == data_id  # values were written in place
     assert mpc.backend._solver is workspace  # OSQP workspace set up once
-    assert changed >= 39  # and the values really did change every step
+    assert own >= 30 and changed == own  # the values really did change at every own step
