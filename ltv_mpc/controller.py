@@ -37,7 +37,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ltv_mpc.discretize import linearize, rollout
-from ltv_mpc.errors import ConfigError, DimensionError, bad_value
+from ltv_mpc.errors import ConfigError, DimensionError, bad_value, check_fields
 from ltv_mpc.models.base import FloatArray, Model
 from ltv_mpc.qp.assemble import QPProblem, TerminalCone
 from ltv_mpc.qp.layout import build_layout
@@ -232,24 +232,12 @@ class MPCOptions:
     max_fallbacks: int = 5
 
     def __post_init__(self) -> None:
-        positive = ("trust_region", "slack_weight", "cold_start_tolerance", "gap_tolerance",
-                    "cut_tolerance")
-        for name in positive:
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0):
-                raise bad_value(name, value, "a positive finite number")
-        for name in ("proximal", "cold_start_proximal"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value >= 0):
-                raise bad_value(name, value, "a non-negative finite number")
-        for name in ("sqp_iterations", "cold_start_iterations", "n_cuts", "max_fallbacks"):
-            value = getattr(self, name)
-            if not (isinstance(value, int) and value >= 1):
-                raise bad_value(name, value, "an integer >= 1")
-        for name in ("max_cut_resolves", "cold_start_cut_resolves"):
-            value = getattr(self, name)
-            if not (isinstance(value, int) and value >= 0):
-                raise bad_value(name, value, "an integer >= 0")
+        check_fields(self, ("trust_region", "slack_weight", "cold_start_tolerance",
+                            "gap_tolerance", "cut_tolerance"), "positive")
+        check_fields(self, ("proximal", "cold_start_proximal"), "nonnegative")
+        check_fields(self, ("sqp_iterations", "cold_start_iterations", "n_cuts",
+                            "max_fallbacks"), "count")
+        check_fields(self, ("max_cut_resolves", "cold_start_cut_resolves"), "count0")
 
 
 def weight_matrix(name: str, value: ArrayLike, size: int) -> FloatArray:

@@ -6,6 +6,8 @@ matching builtin so that ``except ValueError`` keeps working.
 
 from __future__ import annotations
 
+import math
+
 
 class LtvMpcError(Exception):
     """Base class of every error raised by ltv-mpc."""
@@ -43,3 +45,45 @@ def bad_value(field: str, value: object, expected: str) -> ConfigError:
         What was expected, in words.
     """
     return ConfigError(f"{field}: got {value!r}, expected {expected}")
+
+
+_FIELD_KINDS = {
+    "positive": ("a positive finite number", lambda v: math.isfinite(v) and v > 0),
+    "nonnegative": ("a non-negative finite number", lambda v: math.isfinite(v) and v >= 0),
+}
+
+
+def check_fields(obj: object, names: tuple[str, ...], kind: str, *, prefix: str = "") -> None:
+    """Validate numeric fields of a (dataclass) object, raising the standard one-line error.
+
+    Parameters
+    ----------
+    obj
+        The object whose attributes are checked.
+    names
+        Attribute names.
+    kind
+        ``"positive"`` or ``"nonnegative"`` (finite floats), ``"count"`` (an integer >= 1) or
+        ``"count0"`` (an integer >= 0); booleans are rejected everywhere.
+    prefix
+        Prepended to the field name in the message, e.g. ``"Quadcopter."``.
+
+    Raises
+    ------
+    ConfigError
+        Naming the first bad field, its value and what was expected.
+    """
+    for name in names:
+        value = getattr(obj, name)
+        if kind in ("count", "count0"):
+            low = 1 if kind == "count" else 0
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise bad_value(f"{prefix}{name}", value, f"an integer >= {low}")
+            continue
+        expected, ok = _FIELD_KINDS[kind]
+        try:
+            good = not isinstance(value, bool) and ok(float(value))
+        except (TypeError, ValueError):
+            good = False
+        if not good:
+            raise bad_value(f"{prefix}{name}", value, expected)

@@ -38,7 +38,7 @@ from typing import IO, Any, Protocol
 
 import numpy as np
 
-from ltv_mpc.errors import bad_value
+from ltv_mpc.errors import bad_value, check_fields
 from ltv_mpc.faults import FaultConfig
 from sim import results
 from sim.channel import NetworkConfig
@@ -149,11 +149,8 @@ class CampaignConfig:
     solver: str = "osqp"
 
     def __post_init__(self) -> None:
-        for name in ("runs", "seed", "max_delay_steps"):
-            value = getattr(self, name)
-            low = 1 if name == "runs" else 0
-            if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                raise bad_value(name, value, f"an integer >= {low}")
+        check_fields(self, ("runs",), "count")
+        check_fields(self, ("seed", "max_delay_steps"), "count0")
         if not (math.isfinite(self.duration) and self.duration > 0):
             raise bad_value("duration", self.duration, "a positive number of seconds")
         if not (math.isfinite(self.max_wind) and self.max_wind >= 0):

@@ -26,7 +26,7 @@ from typing import Any, ClassVar
 import numpy as np
 from numba import njit
 
-from ltv_mpc.errors import bad_value
+from ltv_mpc.errors import check_fields
 from ltv_mpc.models.base import FloatArray, Model, NormConstraint
 
 
@@ -100,14 +100,9 @@ class Boat(Model):
     tau_omega_max: float = 0.5
 
     def __post_init__(self) -> None:
-        for name in ("v_max", "omega_max", "tau_x_max", "tau_y_max", "tau_omega_max"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0):
-                raise bad_value(f"Boat.{name}", value, "a positive finite number")
-        for name in ("d", "d_omega"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value >= 0):
-                raise bad_value(f"Boat.{name}", value, "a non-negative finite number")
+        check_fields(self, ("v_max", "omega_max", "tau_x_max", "tau_y_max", "tau_omega_max"),
+                     "positive", prefix="Boat.")
+        check_fields(self, ("d", "d_omega"), "nonnegative", prefix="Boat.")
 
     def parameter_vector(self) -> FloatArray:
         return np.array([self.d, self.d_omega])

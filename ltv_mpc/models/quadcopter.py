@@ -28,7 +28,7 @@ from typing import Any, ClassVar
 import numpy as np
 from numba import njit
 
-from ltv_mpc.errors import bad_value
+from ltv_mpc.errors import bad_value, check_fields
 from ltv_mpc.models.base import FloatArray, Model, NormConstraint
 
 
@@ -145,15 +145,10 @@ class Quadcopter(Model):
     yaw_rate_max: float = float(np.pi / 2)
 
     def __post_init__(self) -> None:
-        for name in ("g", "tau_phi", "k_phi", "tau_theta", "k_theta", "v_max", "vz_max",
-                     "tilt_max", "az_max", "tilt_cmd_max", "yaw_rate_max"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0):
-                raise bad_value(f"Quadcopter.{name}", value, "a positive finite number")
-        for name in ("dx", "dy"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value >= 0):
-                raise bad_value(f"Quadcopter.{name}", value, "a non-negative finite number")
+        check_fields(self, ("g", "tau_phi", "k_phi", "tau_theta", "k_theta", "v_max", "vz_max",
+                            "tilt_max", "az_max", "tilt_cmd_max", "yaw_rate_max"),
+                     "positive", prefix="Quadcopter.")
+        check_fields(self, ("dx", "dy"), "nonnegative", prefix="Quadcopter.")
         if self.tilt_max >= np.pi / 2:
             raise bad_value("Quadcopter.tilt_max", self.tilt_max, "a value below pi/2 rad")
 

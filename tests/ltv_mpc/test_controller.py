@@ -112,12 +112,10 @@ def test_cold_start_converges(quad_setup):
     theta = np.array([-0.67, -0.33, 0.0])
     mpc = MPC(model, horizon=3.0, dt=0.1, Q=Q, R=R, solver="clarabel", **extra)
     plan = mpc.solve(x0, theta)
+    # stopping before the iteration cap means the SQP step (max |u_new - u_ref| relative to the
+    # input range) fell below cold_start_tolerance together with the prediction gap
     assert plan.sqp_iterations < mpc.options.cold_start_iterations
     assert plan.prediction_gap < mpc.options.gap_tolerance
-    # an SQP residual check: one more linearization at the same state hardly moves the plan
-    again = MPC(model, horizon=3.0, dt=0.1, Q=Q, R=R, solver="clarabel", **extra)
-    again.memory.inputs = np.vstack([plan.inputs[:1], plan.inputs[:-1]])  # undo the shift
-    again.memory.nominal_terminal = plan.nominal_states[-2]
     # the t0 terminal set is out of reach (5 m up, 3 s): reported, not hidden
     assert not plan.terminal.hard_satisfied and plan.terminal.slack > 0
     assert plan.terminal.miss == pytest.approx(plan.terminal.slack, abs=1e-3)
