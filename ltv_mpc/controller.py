@@ -36,10 +36,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ltv_mpc.discretize import linearize, rollout
+from ltv_mpc.discretize import rollout
 from ltv_mpc.errors import ConfigError, DimensionError, bad_value, check_fields
 from ltv_mpc.models.base import FloatArray, Model
 from ltv_mpc.qp.assemble import QPProblem, TerminalCone
+from ltv_mpc.qp.fused import PlanNumbers, StepWriter
 from ltv_mpc.qp.layout import build_layout
 from ltv_mpc.solvers.base import Backend, SolveResult, SolveStatus, backend_info, make_backend
 
@@ -408,10 +409,13 @@ class MPC:
         self._trust = opts.trust_region * (m.u_upper - m.u_lower)
         self._u_range = m.u_upper - m.u_lower
         self._set_weights(prob, opts.cold_start_proximal)
+        self._C = m.C
+        self._H_x, self._H_u = m.H_x, m.H_u
+        self._writer = StepWriter(m, self.layout, self.dt, self.Q, self.R, self.P_terminal)
         x_bar, u_bar = m.steady_state(np.zeros(3))
         U0 = np.tile(u_bar, (self.N, 1))
-        X0 = rollout(m, x_bar, U0, self.dt)
-        self._write_step(prob, x_bar, X0, U0, x_bar, u_bar, self.alpha_bar, opts.proximal)
+        self._writer.linearize(x_bar, U0)
+        self._write_step(prob, x_bar, U0, x_bar, u_bar, self.alpha_bar, opts.proximal)
         if self._polytope is not None:
             prob.set_terminal_rows(self._polytope.H, self._polytope.h * self.alpha_bar
                                    + self._polytope.H @ x_bar)
@@ -420,10 +424,6 @@ class MPC:
                                               x_bar=x_bar, alpha=self.alpha_bar)
         backend.setup(prob)
         self.backend = backend
-        self._buffers = (np.empty((self.N, m.nx, m.nx)), np.empty((self.N, m.nx, m.nu)),
-                         np.empty((self.N, m.nx)))
-        self._X_ref = np.empty((self.N + 1, m.nx))
-        self._X_nom = np.empty((self.N + 1, m.nx))
         self._current_prox = opts.cold_start_proximal
 
     def _set_weights(self, prob: QPProblem, proximal: float) -> None:
@@ -457,7 +457,7 @@ class MPC:
         x0 = _vector("x0", x0, self.model.nx)
         theta_arr = _vector("theta", theta, 3)
         alpha_k = self.alpha_bar if alpha is None else _positive("alpha", alpha)
-        x_bar, u_bar = self.model.steady_state(theta_arr)
+        x_bar, u_bar = self._H_x @ theta_arr, self._H_u @ theta_arr
         cold = self.memory.inputs is None
         out_of_reach = self.memory.slack > self.options.cut_tolerance * alpha_k
         if not cold and out_of_reach and self._cold_start_delegate() is not None:
@@ -480,21 +480,20 @@ class MPC:
         max_sqp = self.options.cold_start_iterations if cold else self.options.sqp_iterations
         proximal = self.options.cold_start_proximal if cold else self.options.proximal
         result: SolveResult | None = None
-        U_plan = U_ref
-        X_plan = self._X_ref
+        read: tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray,
+                    PlanNumbers] | None = None
+        writer = self._writer
         sqp = 0
         for sqp in range(1, max_sqp + 1):
             t0 = time.perf_counter()
-            X_ref = rollout(self.model, x0, U_ref, self.dt, out=self._X_ref)
-            Ad, Bd, F = linearize(self.model, X_ref, U_ref, self.dt, out=self._buffers)
+            writer.linearize(x0, U_ref)
             t1 = time.perf_counter()
             if proximal != self._current_prox:
                 self._set_weights(self.problem, proximal)
-            self._write_step(self.problem, x0, X_ref, U_ref, x_bar, u_bar, alpha_k, proximal,
-                             Ad=Ad, Bd=Bd, F=F)
+            self._write_step(self.problem, x0, U_ref, x_bar, u_bar, alpha_k, proximal)
             t2 = time.perf_counter()
             self.backend.update(self.problem)
-            self._warm_start(X_ref, U_ref)
+            self._warm_start()
             max_resolves = (self.options.cold_start_cut_resolves if cold
                             else self.options.max_cut_resolves)
             result, n_iter, n_solves, n_resolves = self._solve_with_cuts(x_bar, alpha_k,
@@ -509,22 +508,20 @@ class MPC:
             if not result.status.usable:
                 break
             assert result.x is not None
-            X_plan, U_plan = self._unpack(result.x)
-            # solver tolerances may leave an input a hair outside U: apply its projection
-            U_plan = np.clip(U_plan, self._u_lower, self._u_upper)
-            step = np.max(np.abs(U_plan - U_ref) / self._u_range)
-            U_ref = U_plan
+            # the plan, its inputs projected on U (solver tolerances may leave one a hair
+            # outside), their nonlinear rollout, the gap, the cost and the terminal distances
+            read = writer.read_plan(result.x, U_ref, x0, x_bar, u_bar)
+            U_ref = read[1]
             if not cold and sqp >= max_sqp:
                 break
-            if cold and step < self.options.cold_start_tolerance:
-                gap = self._gap(x0, X_plan, U_plan)
-                if gap < self.options.gap_tolerance:
-                    break
+            if (cold and read[5].step < self.options.cold_start_tolerance
+                    and read[5].gap < self.options.gap_tolerance):
+                break
         assert result is not None
         t4 = time.perf_counter()
         fallback = not result.status.usable
         warm_start_reset = False
-        if fallback:
+        if fallback or read is None:
             U_plan = self._fallback_inputs(x_bar, u_bar)
             self.memory.fallbacks += 1
             if self.memory.fallbacks >= self.options.max_fallbacks:
@@ -533,31 +530,35 @@ class MPC:
                 inputs = self.memory.inputs
                 self.memory = _Memory(inputs=inputs)  # duals, primal and cuts forgotten
                 warm_start_reset = True
+            X_nom = rollout(self.model, x0, U_plan, self.dt)
+            X_plan, Y_nom = X_nom, X_nom @ self._C.T
+            Y = Y_nom
+            P = self.P_terminal
+            dN = X_nom[-1] - x_bar
+            numbers = PlanNumbers(
+                gap=0.0, cost=paper_cost(X_nom, U_plan, x_bar, u_bar, self.Q, self.R, P,
+                                         self.dt),
+                distance=float(np.sqrt(max(dN @ P @ dN, 0.0))),
+                nominal_distance=float(np.sqrt(max(dN @ P @ dN, 0.0))), step=0.0, slack=0.0)
         else:
             assert result.x is not None
+            X_plan, U_plan, X_nom, Y, Y_nom, numbers = read
             self.memory.fallbacks = 0
             self.memory.z = result.x
             self.memory.y = result.y
-        X_nom = rollout(self.model, x0, U_plan, self.dt)
-        if fallback:
-            X_plan = X_nom
+        slack = max(numbers.slack, 0.0)
         self.memory.inputs = U_plan
         self.memory.nominal_terminal = X_nom[-1]
-        self.memory.slack = 0.0 if fallback or result.x is None else max(float(result.x[-1]), 0.0)
+        self.memory.slack = slack
+        report = self._terminal_report(numbers, alpha_k, slack, resolves)
         t5 = time.perf_counter()
         timing["predict"] = 1e3 * (t5 - t4)
         timing["total"] = 1e3 * (t5 - t_start)
-        C = self.model.C
-        gap = float(np.max(np.linalg.norm((X_plan - X_nom) @ C.T, axis=1)))
-        slack = 0.0 if fallback or result.x is None else float(max(result.x[-1], 0.0))
-        report = self._terminal_report(X_plan[-1], X_nom[-1], x_bar, alpha_k, slack, resolves)
-        return Plan(states=X_plan.copy(), inputs=U_plan.copy(), outputs=X_plan @ C.T,
-                    nominal_states=X_nom, nominal_outputs=X_nom @ C.T, status=result.status,
-                    iterations=iterations, qp_solves=qp_solves, sqp_iterations=sqp,
-                    timing=timing, prediction_gap=gap, terminal=report, fallback=fallback,
-                    warm_start_reset=warm_start_reset, solver=self.solver,
-                    cost=paper_cost(X_nom, U_plan, x_bar, u_bar, self.Q, self.R,
-                                    self.P_terminal, self.dt),
+        return Plan(states=X_plan, inputs=U_plan, outputs=Y, nominal_states=X_nom,
+                    nominal_outputs=Y_nom, status=result.status, iterations=iterations,
+                    qp_solves=qp_solves, sqp_iterations=sqp, timing=timing,
+                    prediction_gap=numbers.gap, terminal=report, fallback=fallback,
+                    warm_start_reset=warm_start_reset, solver=self.solver, cost=numbers.cost,
                     theta=theta_arr, x_bar=x_bar, u_bar=u_bar)
 
     # -- steps ---------------------------------------------------------------------------------
@@ -615,19 +616,12 @@ class MPC:
         """The candidate of the feasibility proof: shifted plan plus terminal feedback."""
         return self._shifted_inputs(x_bar, u_bar)
 
-    def _write_step(self, prob: QPProblem, x0: FloatArray, X_ref: FloatArray, U_ref: FloatArray,
-                    x_bar: FloatArray, u_bar: FloatArray, alpha: float, proximal: float, *,
-                    Ad: FloatArray | None = None, Bd: FloatArray | None = None,
-                    F: FloatArray | None = None) -> None:
-        m = self.model
-        if Ad is None or Bd is None or F is None:
-            Ad, Bd, F = linearize(m, X_ref, U_ref, self.dt)
-        prob.set_initial_state(x0)
-        prob.set_dynamics(Ad, Bd, F, X_ref, U_ref)
-        prob.set_linear_cost(Q=self.Q, R=self.R, P_terminal=self.P_terminal, dt=self.dt,
-                             x_bar=x_bar, u_bar=u_bar, U_ref=U_ref, proximal=proximal,
-                             slack_linear=self.options.slack_weight)
-        prob.set_input_bounds(self._u_lower, self._u_upper, U_ref, self._trust)
+    def _write_step(self, prob: QPProblem, x0: FloatArray, U_ref: FloatArray,
+                    x_bar: FloatArray, u_bar: FloatArray, alpha: float, proximal: float) -> None:
+        """Write the QP of the last ``self._writer.linearize`` (and its terminal rows)."""
+        self._writer.assemble(prob.q, prob.l, prob.u, x0, U_ref, x_bar, u_bar, proximal,
+                              self.options.slack_weight, self._trust)
+        prob.A_changed = True
         if self.terminal == "none":
             return
         if prob.terminal_cone is not None:
@@ -638,7 +632,7 @@ class MPC:
             offset = pt.h * alpha + pt.H @ x_bar
             prob.u[self.layout.rows_term] = offset
         elif self.terminal == "ellipsoid":
-            self._start_cuts(X_ref[-1], x_bar, alpha)
+            self._start_cuts(self._writer.X_ref[-1], x_bar, alpha)
 
     # -- cutting planes ------------------------------------------------------------------------
     def _start_cuts(self, x_ref_N: FloatArray, x_bar: FloatArray, alpha: float) -> None:
@@ -705,17 +699,14 @@ class MPC:
             resolves += 1
         return result, iterations, solves, resolves
 
-    def _warm_start(self, X_ref: FloatArray, U_ref: FloatArray) -> None:
+    def _warm_start(self) -> None:
+        """Primal: the reference (slack 0) from the writer; duals: the previous ones, shifted."""
         if not self.backend.warm_startable:
             return
-        z = np.empty(self.layout.n)
-        z[self.layout.x_cols] = X_ref
-        z[self.layout.u_cols] = U_ref
-        z[-1] = 0.0
         y = None
         if self.memory.y is not None:
             y = self._fresh_duals(self.memory.y[self.layout.y_shift])
-        self.backend.warm_start(z, y)
+        self.backend.warm_start(self._writer.z, y)
 
     def _fresh_duals(self, y: FloatArray | None) -> FloatArray | None:
         """Duals for a warm start, zeroed on the cut rows that now hold a new cut."""
@@ -727,19 +718,9 @@ class MPC:
         return y
 
     # -- results -------------------------------------------------------------------------------
-    def _unpack(self, z: FloatArray) -> tuple[FloatArray, FloatArray]:
-        return z[self.layout.x_cols], z[self.layout.u_cols]
-
-    def _gap(self, x0: FloatArray, X_plan: FloatArray, U_plan: FloatArray) -> float:
-        X_nom = rollout(self.model, x0, U_plan, self.dt, out=self._X_nom)
-        return float(np.max(np.abs((X_plan - X_nom) @ self.model.C.T)))
-
-    def _terminal_report(self, x_N: FloatArray, x_hat_N: FloatArray, x_bar: FloatArray,
-                         alpha: float, slack: float, resolves: int) -> TerminalReport:
-        from terminal_sets import p_norm
-
-        dist = float(p_norm(x_N - x_bar, self.P_terminal))
-        nominal = float(p_norm(x_hat_N - x_bar, self.P_terminal))
+    def _terminal_report(self, numbers: PlanNumbers, alpha: float, slack: float,
+                         resolves: int) -> TerminalReport:
+        dist = numbers.distance
         if self.terminal == "none":
             ok = True
         elif self.layout.terminal_rows == "cuts":
@@ -748,7 +729,7 @@ class MPC:
             ok = dist <= alpha * (1.0 + 1e-3) + 1e-6
         cuts = len(self.memory.cuts) if self.layout.terminal_rows == "cuts" else 0
         return TerminalReport(mode=self.terminal, alpha=alpha, distance=dist,
-                              nominal_distance=nominal, hard_satisfied=ok,
+                              nominal_distance=numbers.nominal_distance, hard_satisfied=ok,
                               miss=max(0.0, dist - alpha), slack=slack, cuts=cuts,
                               resolves=resolves)
 

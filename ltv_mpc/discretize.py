@@ -26,25 +26,40 @@ from ltv_mpc.models.base import FloatArray, Model
 
 
 @njit(cache=False)
-def _rk4_step(rhs: Any, x: Any, u: Any, p: Any, h: float, out: Any) -> None:
+def _rk4_into(rhs: Any, x: Any, u: Any, p: Any, h: float, out: Any, k: Any, xs: Any) -> None:
+    """One RK4 step into ``out``; ``k`` (nx,) and ``xs`` (nx,) are scratch."""
     nx = x.shape[0]
-    k1 = np.empty(nx)
-    k2 = np.empty(nx)
-    k3 = np.empty(nx)
-    k4 = np.empty(nx)
-    rhs(x, u, p, k1)
-    rhs(x + 0.5 * h * k1, u, p, k2)
-    rhs(x + 0.5 * h * k2, u, p, k3)
-    rhs(x + h * k3, u, p, k4)
+    w = h / 6.0
+    rhs(x, u, p, k)
     for i in range(nx):
-        out[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+        out[i] = x[i] + w * k[i]
+        xs[i] = x[i] + 0.5 * h * k[i]
+    rhs(xs, u, p, k)
+    for i in range(nx):
+        out[i] += 2.0 * w * k[i]
+        xs[i] = x[i] + 0.5 * h * k[i]
+    rhs(xs, u, p, k)
+    for i in range(nx):
+        out[i] += 2.0 * w * k[i]
+        xs[i] = x[i] + h * k[i]
+    rhs(xs, u, p, k)
+    for i in range(nx):
+        out[i] += w * k[i]
+
+
+@njit(cache=False)
+def _rk4_step(rhs: Any, x: Any, u: Any, p: Any, h: float, out: Any) -> None:
+    _rk4_into(rhs, x, u, p, h, out, np.empty(x.shape[0]), np.empty(x.shape[0]))
 
 
 @njit(cache=False)
 def _rollout(rhs: Any, x0: Any, U: Any, p: Any, h: float, X: Any) -> None:
+    nx = x0.shape[0]
+    k = np.empty(nx)
+    xs = np.empty(nx)
     X[0, :] = x0
-    for k in range(U.shape[0]):
-        _rk4_step(rhs, X[k], U[k], p, h, X[k + 1])
+    for j in range(U.shape[0]):
+        _rk4_into(rhs, X[j], U[j], p, h, X[j + 1], k, xs)
 
 
 @njit(cache=False)
@@ -74,49 +89,67 @@ def _stage_sens(jac: Any, xs: Any, u: Any, p: Any, c: float, dprev_x: Any, dprev
 
 
 @njit(cache=False)
+def _accumulate(k: int, w: float, dkx: Any, dku: Any, Ad: Any, Bd: Any) -> None:
+    """``Ad[k] += w dkx``, ``Bd[k] += w dku``."""
+    nx = dkx.shape[0]
+    nu = dku.shape[1]
+    for i in range(nx):
+        for j in range(nx):
+            Ad[k, i, j] += w * dkx[i, j]
+        for j in range(nu):
+            Bd[k, i, j] += w * dku[i, j]
+
+
+@njit(cache=False)
 def _linearize(rhs: Any, jac: Any, X: Any, U: Any, p: Any, h: float,
                Ad: Any, Bd: Any, F: Any) -> None:
     N = U.shape[0]
     nx = X.shape[1]
     nu = U.shape[1]
-    k1 = np.empty(nx)
-    k2 = np.empty(nx)
-    k3 = np.empty(nx)
-    k4 = np.empty(nx)
+    kv = np.empty(nx)
+    xs = np.empty(nx)
     Jx = np.empty((nx, nx))
     Ju = np.empty((nx, nu))
-    d1x = np.empty((nx, nx))
-    d1u = np.empty((nx, nu))
-    d2x = np.empty((nx, nx))
-    d2u = np.empty((nx, nu))
-    d3x = np.empty((nx, nx))
-    d3u = np.empty((nx, nu))
-    d4x = np.empty((nx, nx))
-    d4u = np.empty((nx, nu))
+    da_x = np.empty((nx, nx))
+    da_u = np.empty((nx, nu))
+    db_x = np.empty((nx, nx))
+    db_u = np.empty((nx, nu))
     zx = np.zeros((nx, nx))
     zu = np.zeros((nx, nu))
+    w = h / 6.0
     for k in range(N):
         x = X[k]
         u = U[k]
-        rhs(x, u, p, k1)
-        _stage_sens(jac, x, u, p, 0.0, zx, zu, d1x, d1u, Jx, Ju)
-        x2 = x + 0.5 * h * k1
-        rhs(x2, u, p, k2)
-        _stage_sens(jac, x2, u, p, 0.5 * h, d1x, d1u, d2x, d2u, Jx, Ju)
-        x3 = x + 0.5 * h * k2
-        rhs(x3, u, p, k3)
-        _stage_sens(jac, x3, u, p, 0.5 * h, d2x, d2u, d3x, d3u, Jx, Ju)
-        x4 = x + h * k3
-        rhs(x4, u, p, k4)
-        _stage_sens(jac, x4, u, p, h, d3x, d3u, d4x, d4u, Jx, Ju)
-        w = h / 6.0
         for i in range(nx):
-            F[k, i] = x[i] + w * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
             for j in range(nx):
-                Ad[k, i, j] = w * (d1x[i, j] + 2.0 * d2x[i, j] + 2.0 * d3x[i, j] + d4x[i, j])
-            Ad[k, i, i] += 1.0
+                Ad[k, i, j] = 0.0
+            Ad[k, i, i] = 1.0
             for j in range(nu):
-                Bd[k, i, j] = w * (d1u[i, j] + 2.0 * d2u[i, j] + 2.0 * d3u[i, j] + d4u[i, j])
+                Bd[k, i, j] = 0.0
+        # stage 1 at x; stages 2-4 at x + c k_prev, their sensitivities by the chain rule
+        rhs(x, u, p, kv)
+        _stage_sens(jac, x, u, p, 0.0, zx, zu, da_x, da_u, Jx, Ju)
+        _accumulate(k, w, da_x, da_u, Ad, Bd)
+        for i in range(nx):
+            F[k, i] = x[i] + w * kv[i]
+            xs[i] = x[i] + 0.5 * h * kv[i]
+        rhs(xs, u, p, kv)
+        _stage_sens(jac, xs, u, p, 0.5 * h, da_x, da_u, db_x, db_u, Jx, Ju)
+        _accumulate(k, 2.0 * w, db_x, db_u, Ad, Bd)
+        for i in range(nx):
+            F[k, i] += 2.0 * w * kv[i]
+            xs[i] = x[i] + 0.5 * h * kv[i]
+        rhs(xs, u, p, kv)
+        _stage_sens(jac, xs, u, p, 0.5 * h, db_x, db_u, da_x, da_u, Jx, Ju)
+        _accumulate(k, 2.0 * w, da_x, da_u, Ad, Bd)
+        for i in range(nx):
+            F[k, i] += 2.0 * w * kv[i]
+            xs[i] = x[i] + h * kv[i]
+        rhs(xs, u, p, kv)
+        _stage_sens(jac, xs, u, p, h, da_x, da_u, db_x, db_u, Jx, Ju)
+        _accumulate(k, w, db_x, db_u, Ad, Bd)
+        for i in range(nx):
+            F[k, i] += w * kv[i]
 
 
 _KERNELS: dict[type[Model], tuple[Callable[..., None], Callable[..., None]]] = {}

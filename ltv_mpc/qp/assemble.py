@@ -6,7 +6,7 @@ Nothing here builds a sparse matrix: every method writes numbers into ``P.data``
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -44,16 +44,13 @@ class QPProblem:
     terminal_cone: TerminalCone | None = None
     P_changed: bool = True
     A_changed: bool = True
-    _tmp_c: FloatArray = field(default_factory=lambda: np.zeros(0))
 
     @classmethod
     def empty(cls, layout: QPLayout) -> QPProblem:
         """Zero cost and free rows; constant rows (the boxes) are set by the caller."""
         m = layout.m
-        prob = cls(layout=layout, q=np.zeros(layout.n), l=np.full(m, -np.inf),
+        return cls(layout=layout, q=np.zeros(layout.n), l=np.full(m, -np.inf),
                    u=np.full(m, np.inf))
-        prob._tmp_c = np.zeros((layout.N, layout.nx))
-        return prob
 
     @property
     def P(self) -> object:
@@ -102,48 +99,7 @@ class QPProblem:
         self.l[self.layout.row_slack] = 0.0
         self.u[self.layout.row_slack] = upper
 
-    # -- every step ----------------------------------------------------------------------------
-    def set_initial_state(self, x0: FloatArray) -> None:
-        """``x_0 = x(t_k)``."""
-        rows = self.layout.rows_init
-        self.l[rows] = x0
-        self.u[rows] = x0
-
-    def set_dynamics(self, Ad: FloatArray, Bd: FloatArray, F: FloatArray, X_ref: FloatArray,
-                     U_ref: FloatArray) -> None:
-        """Affine LTV dynamics ``x_{k+1} = A_k x_k + B_k u_k + c_k`` about the reference."""
-        lay = self.layout
-        data = lay.A.data
-        ai, aj = lay.A_pattern
-        bi, bj = lay.B_pattern
-        data[lay.pos_Ad] = -Ad[:, ai, aj]
-        data[lay.pos_Bd] = -Bd[:, bi, bj]
-        c = self._tmp_c
-        np.matmul(Ad, X_ref[: lay.N, :, None], out=c[:, :, None])
-        c += np.matmul(Bd, U_ref[:, :, None])[:, :, 0]
-        np.subtract(F, c, out=c)
-        self.l[lay.rows_dyn] = c
-        self.u[lay.rows_dyn] = c
-        self.A_changed = True
-
-    def set_linear_cost(self, *, Q: FloatArray, R: FloatArray, P_terminal: FloatArray,
-                        dt: float, x_bar: FloatArray, u_bar: FloatArray, U_ref: FloatArray,
-                        proximal: float, slack_linear: float) -> None:
-        """Linear cost of the deviations from ``(x_bar, u_bar)`` and of the proximal term."""
-        lay = self.layout
-        self.q[lay.x_cols[: lay.N]] = (-2.0 * dt * (Q @ x_bar))[None, :]
-        self.q[lay.x_cols[lay.N]] = -2.0 * (P_terminal @ x_bar)
-        self.q[lay.u_cols] = (-2.0 * dt * (R @ u_bar))[None, :] - 2.0 * proximal * U_ref
-        self.q[lay.s_col] = slack_linear
-
-    def set_input_bounds(self, u_lower: FloatArray, u_upper: FloatArray, U_ref: FloatArray,
-                         trust_region: FloatArray) -> None:
-        """Input box intersected with the trust region ``|u_k - u_ref,k| <= tr``."""
-        rows = self.layout.rows_ubox
-        centre = np.clip(U_ref, u_lower, u_upper)
-        self.l[rows] = np.maximum(u_lower, centre - trust_region)
-        self.u[rows] = np.minimum(u_upper, centre + trust_region)
-
+    # -- every step (the rest is written by :class:`ltv_mpc.qp.fused.StepWriter`) ------------
     def set_terminal_rows(self, G: FloatArray, offset: FloatArray) -> None:
         """Rows ``G x_N - s <= offset``, shapes (n_term, nx), (n_term,); NaN frees a row."""
         lay = self.layout

@@ -1,0 +1,299 @@
+"""The real-time step's numeric work in three compiled calls: linearize, assemble, read.
+
+:meth:`ltv_mpc.MPC.solve` spends most of a warm step outside the solver when every phase is a
+handful of small numpy calls (each costs microseconds of interpreter overhead, whatever its
+size). Here the same mathematics is written once, index by index, and compiled with numba:
+
+* :meth:`StepWriter.linearize`: rolls the shifted plan out on the nonlinear RK4 model from the
+  measured state and takes the exact RK4 sensitivities along it;
+* :meth:`StepWriter.assemble`: writes the affine LTV dynamics, the initial state, the linear
+  cost and the trust-region input bounds into the fixed pattern (``A.data``, ``q``, ``l``,
+  ``u``), plus the primal warm start;
+* :meth:`StepWriter.read_plan` (predict): unpacks the plan, projects its inputs on U, rolls
+  them out on the nonlinear model, and returns the prediction gap, the paper's cost of the
+  rollout and the terminal distances.
+
+They are pure functions of their arguments (they write only into the arrays they are given) and
+are checked against the numpy reference path (:mod:`ltv_mpc.qp.assemble`,
+:func:`ltv_mpc.discretize.linearize`) in ``tests/test_fused.py``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+from ltv_mpc.discretize import _kernels
+from ltv_mpc.models.base import FloatArray, Model
+from ltv_mpc.qp.layout import QPLayout
+
+
+@njit(cache=True)
+def _write(x0: Any, U_ref: Any, X_ref: Any, Ad: Any,
+           Bd: Any, F: Any, A_data: Any, pos_Ad: Any, ai: Any, aj: Any, pos_Bd: Any, bi: Any,
+           bj: Any, q: Any, lo: Any, hi: Any, z: Any, rows_init: Any, rows_dyn: Any,
+           rows_ubox: Any, x_cols: Any, u_cols: Any, s_col: int, Q: Any, R: Any, Pt: Any,
+           dt: float, x_bar: Any, u_bar: Any, proximal: float, slack_linear: float,
+           u_lower: Any, u_upper: Any, trust: Any) -> None:
+    N = U_ref.shape[0]
+    nx = x0.shape[0]
+    nu = U_ref.shape[1]
+    n_a = ai.shape[0]
+    n_b = bi.shape[0]
+    for i in range(nx):
+        lo[rows_init[i]] = x0[i]
+        hi[rows_init[i]] = x0[i]
+    # stage cost gradients of the deviations from (x_bar, u_bar)
+    gx = np.zeros(nx)
+    gN = np.zeros(nx)
+    gu = np.zeros(nu)
+    for i in range(nx):
+        for j in range(nx):
+            gx[i] -= 2.0 * dt * Q[i, j] * x_bar[j]
+            gN[i] -= 2.0 * Pt[i, j] * x_bar[j]
+    for i in range(nu):
+        for j in range(nu):
+            gu[i] -= 2.0 * dt * R[i, j] * u_bar[j]
+    for k in range(N):
+        for e in range(n_a):
+            A_data[pos_Ad[k, e]] = -Ad[k, ai[e], aj[e]]
+        for e in range(n_b):
+            A_data[pos_Bd[k, e]] = -Bd[k, bi[e], bj[e]]
+        for i in range(nx):
+            c = F[k, i]
+            for j in range(nx):
+                c -= Ad[k, i, j] * X_ref[k, j]
+            for j in range(nu):
+                c -= Bd[k, i, j] * U_ref[k, j]
+            lo[rows_dyn[k, i]] = c
+            hi[rows_dyn[k, i]] = c
+            q[x_cols[k, i]] = gx[i]
+            z[x_cols[k, i]] = X_ref[k, i]
+        for i in range(nu):
+            uk = U_ref[k, i]
+            q[u_cols[k, i]] = gu[i] - 2.0 * proximal * uk
+            z[u_cols[k, i]] = uk
+            centre = min(max(uk, u_lower[i]), u_upper[i])
+            lo[rows_ubox[k, i]] = max(u_lower[i], centre - trust[i])
+            hi[rows_ubox[k, i]] = min(u_upper[i], centre + trust[i])
+    for i in range(nx):
+        q[x_cols[N, i]] = gN[i]
+        z[x_cols[N, i]] = X_ref[N, i]
+    q[s_col] = slack_linear
+    z[s_col] = 0.0
+
+
+@njit(cache=True)
+def _unpack(z: Any, x_cols: Any, u_cols: Any, U_ref: Any, u_lower: Any, u_upper: Any,
+            u_range: Any, X: Any, U: Any) -> float:
+    N = U.shape[0]
+    nx = X.shape[1]
+    nu = U.shape[1]
+    step = 0.0
+    for k in range(N + 1):
+        for i in range(nx):
+            X[k, i] = z[x_cols[k, i]]
+    for k in range(N):
+        for i in range(nu):
+            v = min(max(z[u_cols[k, i]], u_lower[i]), u_upper[i])
+            U[k, i] = v
+            step = max(step, abs(v - U_ref[k, i]) / u_range[i])
+    return step
+
+
+@njit(cache=True)
+def _summary(z: Any, C: Any, Q: Any, R: Any, Pt: Any, dt: float, x_bar: Any, u_bar: Any,
+             X: Any, U: Any, X_nom: Any, Y: Any, Y_nom: Any, step: float, out: Any) -> None:
+    N = U.shape[0]
+    nx = X.shape[1]
+    nu = U.shape[1]
+    ny = C.shape[0]
+    gap = 0.0
+    cost = 0.0
+    d = np.empty(nx)
+    for k in range(N + 1):
+        g2 = 0.0
+        for r in range(ny):
+            y = 0.0
+            yn = 0.0
+            for i in range(nx):
+                y += C[r, i] * X[k, i]
+                yn += C[r, i] * X_nom[k, i]
+            Y[k, r] = y
+            Y_nom[k, r] = yn
+            g2 += (y - yn) ** 2
+        gap = max(gap, np.sqrt(g2))
+        if k < N:
+            for i in range(nx):
+                d[i] = X_nom[k, i] - x_bar[i]
+            for i in range(nx):
+                for j in range(nx):
+                    cost += dt * d[i] * Q[i, j] * d[j]
+            for i in range(nu):
+                for j in range(nu):
+                    cost += dt * (U[k, i] - u_bar[i]) * R[i, j] * (U[k, j] - u_bar[j])
+    dist2 = 0.0
+    nom2 = 0.0
+    for i in range(nx):
+        for j in range(nx):
+            dist2 += (X[N, i] - x_bar[i]) * Pt[i, j] * (X[N, j] - x_bar[j])
+            nom2 += (X_nom[N, i] - x_bar[i]) * Pt[i, j] * (X_nom[N, j] - x_bar[j])
+    cost += nom2
+    out[0] = gap
+    out[1] = cost
+    out[2] = np.sqrt(max(dist2, 0.0))
+    out[3] = np.sqrt(max(nom2, 0.0))
+    out[4] = step
+    out[5] = z[z.shape[0] - 1]
+
+
+_FUSED: dict[type[Model], tuple[Callable[..., None], Callable[..., None]]] = {}
+
+
+def _fused(cls: type[Model]) -> tuple[Callable[..., None], Callable[..., None]]:
+    """Per-model compiled kernels, the model's equations bound once per process."""
+    if cls in _FUSED:
+        return _FUSED[cls]
+    rollout_kernel, linearize_kernel = _kernels(cls)
+
+    @njit(cache=False)
+    def reference_kernel(x0: Any, U_ref: Any, p: Any, h: float, X_ref: Any, Ad: Any, Bd: Any,
+                         F: Any) -> None:
+        rollout_kernel(x0, U_ref, p, h, X_ref)
+        linearize_kernel(X_ref, U_ref, p, h, Ad, Bd, F)
+
+    @njit(cache=False)
+    def read_kernel(z: Any, x_cols: Any, u_cols: Any, U_ref: Any, u_lower: Any,
+                    u_upper: Any, u_range: Any, x0: Any, p: Any, h: float, C: Any, Q: Any,
+                    R: Any, Pt: Any, dt: float, x_bar: Any, u_bar: Any, X: Any, U: Any,
+                    X_nom: Any, Y: Any, Y_nom: Any, out: Any) -> None:
+        step = _unpack(z, x_cols, u_cols, U_ref, u_lower, u_upper, u_range, X, U)
+        rollout_kernel(x0, U, p, h, X_nom)
+        _summary(z, C, Q, R, Pt, dt, x_bar, u_bar, X, U, X_nom, Y, Y_nom, step, out)
+
+    _FUSED[cls] = (reference_kernel, read_kernel)
+    return _FUSED[cls]
+
+
+@dataclass(frozen=True, kw_only=True)
+class PlanNumbers:
+    """What :meth:`StepWriter.read_plan` computes besides the arrays.
+
+    Attributes
+    ----------
+    gap
+        Prediction gap ``max_k ||C (x_k - x_hat_k)||``, in metres.
+    cost
+        The paper's cost (eq. 5) of the nominal rollout.
+    distance, nominal_distance
+        ``||x_N - x_bar||_P`` of the plan and of its nonlinear rollout.
+    step
+        ``max |u - u_ref|`` relative to each input's range (the SQP step size).
+    slack
+        Value of the slack variable in the solution (may be a hair negative).
+    """
+
+    gap: float
+    cost: float
+    distance: float
+    nominal_distance: float
+    step: float
+    slack: float
+
+
+class StepWriter:
+    """The two compiled calls of one MPC, with the layout's index maps bound once.
+
+    Parameters
+    ----------
+    model
+        The vehicle model.
+    layout
+        The QP's fixed pattern.
+    dt
+        Sampling period, in seconds.
+    Q, R, P_terminal
+        Stage and terminal weights, shapes (nx, nx), (nu, nu), (nx, nx).
+    """
+
+    def __init__(self, model: Model, layout: QPLayout, dt: float, Q: FloatArray,
+                 R: FloatArray, P_terminal: FloatArray) -> None:
+        N, nx, nu = layout.N, layout.nx, layout.nu
+        self._reference, self._read = _fused(type(model))
+        self.layout = layout
+        self.dt = float(dt)
+        self.p = model.parameter_vector()
+        self.C = np.ascontiguousarray(model.C, dtype=float)
+        self.Q = np.ascontiguousarray(Q, dtype=float)
+        self.R = np.ascontiguousarray(R, dtype=float)
+        self.Pt = np.ascontiguousarray(P_terminal, dtype=float)
+        self.u_lower = np.ascontiguousarray(model.u_lower, dtype=float)
+        self.u_upper = np.ascontiguousarray(model.u_upper, dtype=float)
+        self.u_range = self.u_upper - self.u_lower
+        ai, aj = layout.A_pattern
+        bi, bj = layout.B_pattern
+        self._ints = tuple(np.ascontiguousarray(a, dtype=np.int64) for a in (
+            layout.pos_Ad.reshape(N, -1), ai, aj, layout.pos_Bd.reshape(N, -1), bi, bj))
+        self._rows = tuple(np.ascontiguousarray(a, dtype=np.int64) for a in (
+            layout.rows_init, layout.rows_dyn, layout.rows_ubox, layout.x_cols,
+            layout.u_cols))
+        self.X_ref = np.empty((N + 1, nx))
+        self.Ad = np.empty((N, nx, nx))
+        self.Bd = np.empty((N, nx, nu))
+        self.F = np.empty((N, nx))
+        self.z = np.empty(layout.n)
+        self._out = np.empty(6)
+
+    def linearize(self, x0: FloatArray, U_ref: FloatArray) -> None:
+        """Roll ``U_ref`` out from ``x0`` into :attr:`X_ref`; RK4 sensitivities along it.
+
+        Writes :attr:`X_ref`, :attr:`Ad`, :attr:`Bd` and :attr:`F` (``x+ = A x + B u + c``
+        with ``c = F - A X_ref - B U_ref``).
+        """
+        self._reference(x0, U_ref, self.p, self.dt, self.X_ref, self.Ad, self.Bd, self.F)
+
+    def assemble(self, q: FloatArray, lo: FloatArray, hi: FloatArray, x0: FloatArray,
+                 U_ref: FloatArray, x_bar: FloatArray, u_bar: FloatArray, proximal: float,
+                 slack_linear: float, trust: FloatArray) -> None:
+        """Write the values of the last :meth:`linearize` into the QP, in place.
+
+        Writes ``layout.A.data`` (dynamics blocks), ``q``, ``lo``, ``hi`` (initial state,
+        dynamics, input rows: the box intersected with ``|u - U_ref| <= trust``) and :attr:`z`
+        (the primal warm start: the reference, slack 0).
+        """
+        rows_init, rows_dyn, rows_ubox, x_cols, u_cols = self._rows
+        pos_Ad, ai, aj, pos_Bd, bi, bj = self._ints
+        _write(x0, U_ref, self.X_ref, self.Ad, self.Bd, self.F, self.layout.A.data,
+               pos_Ad, ai, aj, pos_Bd, bi, bj, q, lo, hi, self.z, rows_init, rows_dyn,
+               rows_ubox, x_cols, u_cols,
+               self.layout.s_col, self.Q, self.R, self.Pt, self.dt, x_bar, u_bar,
+               float(proximal), float(slack_linear), self.u_lower, self.u_upper, trust)
+
+    def read_plan(self, z: FloatArray, U_ref: FloatArray, x0: FloatArray, x_bar: FloatArray,
+                  u_bar: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray,
+                                              FloatArray, PlanNumbers]:
+        """Unpack a QP solution: ``(X, U, X_nom, Y, Y_nom, numbers)``, new arrays each call.
+
+        ``U`` is the planned inputs projected on U (solver tolerances may leave an input a hair
+        outside), ``X_nom`` their nonlinear rollout from ``x0``, ``Y`` and ``Y_nom`` the outputs.
+        """
+        lay = self.layout
+        N, nx, nu = lay.N, lay.nx, lay.nu
+        X = np.empty((N + 1, nx))
+        U = np.empty((N, nu))
+        X_nom = np.empty((N + 1, nx))
+        Y = np.empty((N + 1, self.C.shape[0]))
+        Y_nom = np.empty((N + 1, self.C.shape[0]))
+        out = self._out
+        self._read(z, self._rows[3], self._rows[4], U_ref, self.u_lower, self.u_upper,
+                   self.u_range, x0, self.p, self.dt, self.C, self.Q, self.R, self.Pt,
+                   self.dt, x_bar, u_bar, X, U, X_nom, Y, Y_nom, out)
+        numbers = PlanNumbers(gap=float(out[0]), cost=float(out[1]), distance=float(out[2]),
+                              nominal_distance=float(out[3]), step=float(out[4]),
+                              slack=float(out[5]))
+        return X, U, X_nom, Y, Y_nom, numbers
+

@@ -1,0 +1,85 @@
+"""The compiled hot path (:mod:`ltv_mpc.qp.fused`) against plain numpy written from the math."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ltv_mpc import MPC, paper_cost
+from ltv_mpc.discretize import linearize, rollout
+
+
+def _random_reference(model, N, seed):
+    rng = np.random.default_rng(seed)
+    x0 = np.zeros(model.nx)
+    x0[:2] = rng.uniform(-2, 2, 2)
+    theta = np.array([0.4, -0.3, 0.0])
+    _, u_bar = model.steady_state(theta)
+    U = np.clip(u_bar + 0.2 * (model.u_upper - model.u_lower) * rng.uniform(-1, 1, (N, model.nu)),
+                model.u_lower, model.u_upper)
+    return x0, theta, U
+
+
+@pytest.mark.parametrize("which", ["quad", "boat"])
+def test_assemble_writes_the_affine_dynamics_cost_and_trust_region(which, quad_setup,
+                                                                    boat_setup):
+    model, Q, R, extra = quad_setup if which == "quad" else boat_setup
+    N, dt = 8, 0.1
+    mpc = MPC(model, horizon=N * dt, dt=dt, Q=Q, R=R, **extra)
+    x0, theta, U = _random_reference(model, N, seed=3)
+    x_bar, u_bar = model.steady_state(theta)
+    prob, lay, w = mpc.problem, mpc.layout, mpc._writer
+    proximal = 0.3
+    w.linearize(x0, U)
+    w.assemble(prob.q, prob.l, prob.u, x0, U, x_bar, u_bar, proximal, 123.0, mpc._trust)
+    X = rollout(model, x0, U, dt)
+    Ad, Bd, F = linearize(model, X, U, dt)
+    np.testing.assert_allclose(w.X_ref, X, rtol=1e-12, atol=1e-12)
+    A = lay.A.toarray()
+    for k in range(N):
+        rows = lay.rows_dyn[k]
+        np.testing.assert_allclose(A[np.ix_(rows, lay.x_cols[k])], -Ad[k], atol=1e-12)
+        np.testing.assert_allclose(A[np.ix_(rows, lay.u_cols[k])], -Bd[k], atol=1e-12)
+        np.testing.assert_allclose(A[np.ix_(rows, lay.x_cols[k + 1])], np.eye(model.nx))
+        c = F[k] - Ad[k] @ X[k] - Bd[k] @ U[k]
+        np.testing.assert_allclose(prob.l[rows], c, atol=1e-12)
+        np.testing.assert_allclose(prob.u[rows], c, atol=1e-12)
+        lo = np.maximum(model.u_lower, U[k] - mpc._trust)
+        hi = np.minimum(model.u_upper, U[k] + mpc._trust)
+        np.testing.assert_allclose(prob.l[lay.rows_ubox[k]], lo)
+        np.testing.assert_allclose(prob.u[lay.rows_ubox[k]], hi)
+        np.testing.assert_allclose(prob.q[lay.x_cols[k]], -2 * dt * Q @ x_bar, atol=1e-12)
+        np.testing.assert_allclose(prob.q[lay.u_cols[k]],
+                                   -2 * dt * R @ u_bar - 2 * proximal * U[k], atol=1e-12)
+    np.testing.assert_allclose(prob.q[lay.x_cols[N]], -2 * mpc.P_terminal @ x_bar, atol=1e-12)
+    assert prob.q[lay.s_col] == 123.0
+    np.testing.assert_array_equal(prob.l[lay.rows_init], x0)
+    np.testing.assert_array_equal(prob.u[lay.rows_init], x0)
+    # the primal warm start is the reference with zero slack
+    np.testing.assert_array_equal(w.z[lay.x_cols], X)
+    np.testing.assert_array_equal(w.z[lay.u_cols], U)
+    assert w.z[lay.s_col] == 0.0
+
+
+@pytest.mark.parametrize("which", ["quad", "boat"])
+def test_plan_numbers_equal_their_definitions(which, quad_setup, boat_setup):
+    model, Q, R, extra = quad_setup if which == "quad" else boat_setup
+    mpc = MPC(model, horizon=3.0, dt=0.1, Q=Q, R=R, **extra)
+    x0, theta, _ = _random_reference(model, mpc.N, seed=8)
+    plan = mpc.solve(x0, theta)
+    x0 = rollout(model, x0, plan.inputs[:1], 0.1)[1]
+    plan = mpc.solve(x0, theta)  # a warm step
+    assert not plan.fallback
+    C, P = model.C, mpc.P_terminal
+    X_nom = rollout(model, x0, plan.inputs, 0.1)
+    np.testing.assert_allclose(plan.nominal_states, X_nom, atol=1e-12)
+    np.testing.assert_allclose(plan.outputs, plan.states @ C.T, atol=1e-12)
+    np.testing.assert_allclose(plan.nominal_outputs, X_nom @ C.T, atol=1e-12)
+    gap = np.max(np.linalg.norm((plan.states - X_nom) @ C.T, axis=1))
+    assert plan.prediction_gap == pytest.approx(gap, rel=1e-9, abs=1e-12)
+    assert plan.cost == pytest.approx(paper_cost(X_nom, plan.inputs, plan.x_bar, plan.u_bar,
+                                                 Q, R, P, 0.1), rel=1e-10)
+    d, dn = plan.states[-1] - plan.x_bar, X_nom[-1] - plan.x_bar
+    assert plan.terminal.distance == pytest.approx(np.sqrt(d @ P @ d), rel=1e-10)
+    assert plan.terminal.nominal_distance == pytest.approx(np.sqrt(dn @ P @ dn), rel=1e-10)
+    assert np.all(plan.inputs >= model.u_lower) and np.all(plan.inputs <= model.u_upper)
