@@ -40,7 +40,7 @@ from ltv_mpc.discretize import rollout
 from ltv_mpc.errors import ConfigError, DimensionError, bad_value, check_fields
 from ltv_mpc.models.base import FloatArray, Model
 from ltv_mpc.qp.assemble import QPProblem, TerminalCone
-from ltv_mpc.qp.fused import PlanNumbers, StepWriter
+from ltv_mpc.qp.fused import PlanNumbers, StepWriter, write_cut_rows
 from ltv_mpc.qp.layout import build_layout
 from ltv_mpc.solvers.base import Backend, SolveResult, SolveStatus, backend_info, make_backend
 
@@ -287,9 +287,8 @@ class _Memory:
     z: FloatArray | None = None
     y: FloatArray | None = None
     fallbacks: int = 0
-    cuts: list[FloatArray] = field(default_factory=list)
-    cut_slots: list[int] = field(default_factory=list)
-    next_slot: int = 0
+    cut_G: FloatArray | None = None
+    cut_count: int = 0
     fresh_slots: list[int] = field(default_factory=list)
     slack: float = 0.0
 
@@ -412,6 +411,7 @@ class MPC:
         self._C = m.C
         self._H_x, self._H_u = m.H_x, m.H_u
         self._writer = StepWriter(m, self.layout, self.dt, self.Q, self.R, self.P_terminal)
+        self._no_cuts = np.zeros((max(self.layout.n_term, 1), m.nx))
         x_bar, u_bar = m.steady_state(np.zeros(3))
         U0 = np.tile(u_bar, (self.N, 1))
         self._writer.linearize(x_bar, U0)
@@ -641,34 +641,35 @@ class MPC:
         self._write_cuts(x_bar, alpha)
 
     def _add_cut(self, d: FloatArray) -> bool:
-        from terminal_sets import tangent_cut
-
-        g = tangent_cut(d, self.P_terminal)
-        if g is None:
+        """Remember the tangent cut in the direction ``d`` (``None`` for ``d = 0``)."""
+        P = self.P_terminal
+        Pd = P @ d
+        norm2 = float(d @ Pd)
+        if norm2 <= 1e-24:
             return False
         # Stable slots: a cut keeps its row (and so its dual) until the oldest is overwritten,
         # which keeps the dual warm start meaningful; the overwritten row's dual restarts at 0.
         mem = self.memory
-        slot = mem.next_slot
-        mem.next_slot = (slot + 1) % self.layout.n_term
-        if slot in mem.cut_slots:
-            index = mem.cut_slots.index(slot)
-            mem.cuts[index] = g
-        else:
-            mem.cut_slots.append(slot)
-            mem.cuts.append(g)
+        if mem.cut_G is None:
+            mem.cut_G = np.zeros((self.layout.n_term, self.model.nx))
+        slot = mem.cut_count % self.layout.n_term
+        mem.cut_G[slot] = Pd / np.sqrt(norm2)  # terminal_sets.tangent_cut, inlined
+        mem.cut_count += 1
         mem.fresh_slots.append(slot)
         return True
 
+    def _n_cuts(self) -> int:
+        return min(self.memory.cut_count, self.layout.n_term)
+
     def _write_cuts(self, x_bar: FloatArray, alpha: float) -> None:
-        n = self.layout.n_term
-        G = np.zeros((n, self.model.nx))
-        offset = np.full(n, np.nan)
-        slots = self.memory.cut_slots
-        if slots:
-            G[slots] = self.memory.cuts
-            offset[slots] = alpha + G[slots] @ x_bar
-        self.problem.set_terminal_rows(G, offset)
+        """Rows ``g^T x_N - s <= alpha + g^T x_bar`` of the remembered cuts; the rest free."""
+        G = self.memory.cut_G
+        if G is None:
+            G = self._no_cuts
+        write_cut_rows(self.layout.A.data, self.layout.pos_cut, self.problem.l,
+                       self.problem.u, self.layout.rows_term, G, self._n_cuts(), x_bar,
+                       float(alpha))
+        self.problem.A_changed = True
 
     def _solve_with_cuts(self, x_bar: FloatArray, alpha: float, max_resolves: int,
                          ) -> tuple[SolveResult, int, int, int]:
@@ -678,15 +679,15 @@ class MPC:
         resolves = 0
         if self.layout.terminal_rows != "cuts":
             return result, iterations, solves, resolves
-        from terminal_sets import p_norm
-
         tol = self.options.cut_tolerance
+        P = self.P_terminal
+        last = self.layout.x_cols[-1]
         while result.status.usable and resolves < max_resolves:
             assert result.x is not None
-            d = result.x[self.layout.x_cols[-1]] - x_bar
+            d = result.x[last] - x_bar
             slack = max(float(result.x[-1]), 0.0)
             # the constraint is ||d||_P <= alpha + s: accept a relative miss of its radius
-            if float(p_norm(d, self.P_terminal)) <= (alpha + slack) * (1.0 + tol):
+            if float(d @ P @ d) <= ((alpha + slack) * (1.0 + tol)) ** 2:
                 break
             if not self._add_cut(d):
                 break
@@ -727,7 +728,7 @@ class MPC:
             ok = dist <= alpha * (1.0 + self.options.cut_tolerance)
         else:
             ok = dist <= alpha * (1.0 + 1e-3) + 1e-6
-        cuts = len(self.memory.cuts) if self.layout.terminal_rows == "cuts" else 0
+        cuts = self._n_cuts() if self.layout.terminal_rows == "cuts" else 0
         return TerminalReport(mode=self.terminal, alpha=alpha, distance=dist,
                               nominal_distance=numbers.nominal_distance, hard_satisfied=ok,
                               miss=max(0.0, dist - alpha), slack=slack, cuts=cuts,

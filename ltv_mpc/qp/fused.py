@@ -151,6 +151,35 @@ def _summary(z: Any, C: Any, Q: Any, R: Any, Pt: Any, dt: float, x_bar: Any, u_b
     out[5] = z[z.shape[0] - 1]
 
 
+@njit(cache=True)
+def write_cut_rows(A_data: Any, pos_cut: Any, lo: Any, hi: Any, rows_term: Any, G: Any,
+                   n_active: int, x_bar: Any, alpha: float) -> None:
+    """Terminal rows ``G_r x_N - s <= alpha + G_r x_bar`` for ``r < n_active``; the others free.
+
+    Parameters
+    ----------
+    A_data
+        ``A.data`` of the QP, written at ``pos_cut`` (shape (n_term, nx)).
+    lo, hi
+        Row bounds, written at ``rows_term`` (shape (n_term,)).
+    G
+        Cut normals, shape (>= n_active, nx).
+    """
+    n_term, nx = pos_cut.shape
+    for r in range(n_term):
+        lo[rows_term[r]] = -np.inf
+        if r < n_active:
+            offset = alpha
+            for j in range(nx):
+                A_data[pos_cut[r, j]] = G[r, j]
+                offset += G[r, j] * x_bar[j]
+            hi[rows_term[r]] = offset
+        else:
+            for j in range(nx):
+                A_data[pos_cut[r, j]] = 0.0
+            hi[rows_term[r]] = np.inf
+
+
 _FUSED: dict[type[Model], tuple[Callable[..., None], Callable[..., None]]] = {}
 
 
