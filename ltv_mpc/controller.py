@@ -204,12 +204,20 @@ class MPCOptions:
         converge too slowly for a cold start far from the set; otherwise the backend itself.
         The converged cold-start plan then seeds the real-time loop of the chosen backend. The
         same delegate also takes the real-time steps while the previous plan's terminal slack
-        is positive (the set out of reach), where ADMM converges slowly; ``Plan.solver`` says
+        is positive (the set out of reach) if ``delegate_out_of_reach``; ``Plan.solver`` says
         which backend produced each plan.
+    delegate_out_of_reach
+        Hand the real-time steps with the terminal set out of reach to the conic delegate.
+        Off by default: with ``slack_weight = 50`` OSQP takes them itself in tens of iterations,
+        faster than an interior-point step.
     soft_terminal
         Whether the terminal constraint has the exact-penalty slack (recommended).
     slack_weight
-        Linear cost of the slack (must exceed the constraint's multiplier to be exact).
+        Linear cost of the slack. It must exceed the terminal constraint's multiplier for the
+        penalty to be exact (the slack zero whenever the set is reachable); that multiplier
+        stayed below 10 on the reachable steps of the paper's cases. Much larger weights make
+        the out-of-reach QP nearly a linear programme in the slack, on which ADMM needs
+        hundreds to thousands of iterations.
     max_fallbacks
         Consecutive fallbacks after which the warm start is forgotten.
     """
@@ -229,8 +237,9 @@ class MPCOptions:
     cold_start_cut_resolves: int = 20
     cold_start_solver: str = "auto"
     soft_terminal: bool = True
-    slack_weight: float = 1e3
+    slack_weight: float = 50.0
     max_fallbacks: int = 5
+    delegate_out_of_reach: bool = False
 
     def __post_init__(self) -> None:
         check_fields(self, ("trust_region", "slack_weight", "cold_start_tolerance",
@@ -239,6 +248,9 @@ class MPCOptions:
         check_fields(self, ("sqp_iterations", "cold_start_iterations", "n_cuts",
                             "max_fallbacks"), "count")
         check_fields(self, ("max_cut_resolves", "cold_start_cut_resolves"), "count0")
+        for name in ("soft_terminal", "delegate_out_of_reach"):
+            if not isinstance(getattr(self, name), bool):
+                raise bad_value(name, getattr(self, name), "true or false")
 
 
 def weight_matrix(name: str, value: ArrayLike, size: int) -> FloatArray:
@@ -460,7 +472,8 @@ class MPC:
         x_bar, u_bar = self._H_x @ theta_arr, self._H_u @ theta_arr
         cold = self.memory.inputs is None
         out_of_reach = self.memory.slack > self.options.cut_tolerance * alpha_k
-        if not cold and out_of_reach and self._cold_start_delegate() is not None:
+        if (not cold and out_of_reach and self.options.delegate_out_of_reach
+                and self._cold_start_delegate() is not None):
             return self._delegated_step(x0, theta_arr, alpha_k, t_start)
         seeded = None
         delegate = self._cold_start_delegate() if cold else None
@@ -704,10 +717,9 @@ class MPC:
         """Primal: the reference (slack 0) from the writer; duals: the previous ones, shifted."""
         if not self.backend.warm_startable:
             return
-        y = None
-        if self.memory.y is not None:
-            y = self._fresh_duals(self.memory.y[self.layout.y_shift])
-        self.backend.warm_start(self._writer.z, y)
+        y = None if self.memory.y is None else self.memory.y[self.layout.y_shift]
+        # consume the fresh slots also without duals: left over, they would zero valid duals
+        self.backend.warm_start(self._writer.z, self._fresh_duals(y))
 
     def _fresh_duals(self, y: FloatArray | None) -> FloatArray | None:
         """Duals for a warm start, zeroed on the cut rows that now hold a new cut."""

@@ -23,9 +23,9 @@ DEFAULT_SETTINGS: dict[str, Any] = {
     "max_iter": 4000,
     "polishing": False,
     "adaptive_rho": True,
-    "adaptive_rho_interval": 25,
-    "check_termination": 1,
-    "scaling": 1,
+    "adaptive_rho_interval": 10,
+    "check_termination": 2,
+    "scaling": 0,
     "warm_starting": True,
     "verbose": False,
 }

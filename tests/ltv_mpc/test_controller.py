@@ -138,8 +138,7 @@ def test_cutting_planes_match_the_exact_cone(quad_setup):
     assert a.cost == pytest.approx(b.cost, rel=0.01)
 
 
-KNOWN_FAILURES = {("proxqp", "polytope"): "reports primal infeasible",
-                  ("highs", "polytope"): "returns no solution in the cold-start SQP"}
+KNOWN_FAILURES = {("highs", "polytope"): "returns no solution in the cold-start SQP"}
 
 
 @pytest.mark.parametrize("terminal", ["ellipsoid", "polytope"])
@@ -155,7 +154,7 @@ def test_terminal_constraint_holds_on_every_backend_when_feasible(quad_setup, te
             # Known defects, kept visible: these solvers (through qpsolvers) fail on this
             # feasible QP, which Clarabel, OSQP and PIQP solve; the controller turns that into a
             # fallback, never a crash. If one starts passing, this assertion says so.
-            assert plan.fallback and not plan.status.usable, (name, "now works: update README")
+            assert plan.fallback and not plan.status.usable, (name, "now works: drop it")
             continue
         assert plan.status.usable, (name, plan.status)
         t = plan.terminal
