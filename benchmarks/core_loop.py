@@ -1,14 +1,21 @@
 """Timing of one agent's real-time loop (issue "core engine"): every backend, in one run.
 
-Runs the quadcopter from rest at [4, 2, 5] to theta = [-0.67, -0.33, 0] (and the boat from
-[-3, -1.5]) for ``--steps`` samples on the nonlinear plant (RK4 substeps), once per backend,
-and prints median and p99 of the per-step time split into linearize / assemble / solve. The
+Runs the closed loop of the core-engine tests on the nonlinear plant (RK4 substeps of 10 ms):
+the quadcopter from rest at [4, 2, 5] and the boat from [-3, -1.5], both to theta = [0, 0, 0],
+for ``--steps`` samples (default 200, the 20 s of the test), once per backend. It prints median
+and p99 of the per-step time split into linearize / assemble / solve (``step`` is their sum),
+over the whole loop and over the approach alone (until the output is within 0.1 m of theta;
+after that the vehicle holds its position and most steps take one or two ADMM iterations). The
 ``osqp_fresh`` backend sets OSQP up afresh at every step: the naive path, the in-run reference.
-The first (cold-start) step is excluded from the statistics and reported apart.
+The first (cold-start) step is excluded from the statistics and reported apart. Each loop runs
+``--repeats`` times from scratch; the statistics pool the repeats, and, the loop being
+deterministic, the per-step minimum over the repeats gives the same figures with the machine's
+noise (other processes, frequency changes) removed.
 
 Usage::
 
-    python -m benchmarks.core_loop [--steps 150] [--backends osqp,osqp_fresh,clarabel,...]
+    python -m benchmarks.core_loop [--steps 200] [--repeats 3]
+                                   [--backends osqp,osqp_fresh,clarabel,...]
 """
 
 from __future__ import annotations
@@ -26,38 +33,79 @@ from ltv_mpc.discretize import rollout
 WEIGHTS = {"quadcopter": ([30, 30, 6, 1, 1, 1, 1, 1, 1], [1, 1, 1, 1]),
            "boat": ([5, 5, 1, 1, 1, 1], [1, 1, 1])}
 STARTS = {"quadcopter": [4.0, 2.0, 5.0], "boat": [-3.0, -1.5]}
-THETA = np.array([-0.67, -0.33, 0.0])
+THETA = np.zeros(3)
+REACHED_M = 0.1
+PHASES = ("linearize", "assemble", "solve", "step")
 
 
-def run_loop(model: Any, backend: str, steps: int) -> dict[str, Any]:
-    """Closed loop of one agent; per-step phase times (ms), iterations and the landing error."""
+def _stats(arr: np.ndarray) -> dict[str, dict[str, float]]:
+    if arr.shape[0] == 0:
+        return {name: {"median": float("nan"), "p99": float("nan")} for name in PHASES}
+    return {name: {"median": float(np.median(arr[:, i])),
+                   "p99": float(np.percentile(arr[:, i], 99))}
+            for i, name in enumerate(PHASES)}
+
+
+def _one_loop(model: Any, backend: str, steps: int) -> tuple[np.ndarray, int | None, float]:
+    """One closed loop: rows (linearize, assemble, solve, step, iterations, fallback) per step,
+    the step at which the output is within 0.1 m of theta (``None`` if never), final error."""
     Q, R = WEIGHTS[model.kind]
     mpc = MPC(model, horizon=3.0, dt=0.1, Q=Q, R=R, solver=backend)
     x = np.zeros(model.nx)
     start = STARTS[model.kind]
     x[: len(start)] = start
+    target = model.C @ model.H_x @ THETA
     rows = []
-    for _ in range(steps):
+    reached = None
+    for k in range(steps):
         plan = mpc.solve(x, THETA)
         t = plan.timing
         rows.append((t["linearize"], t["assemble"], t["solve"],
                      t["linearize"] + t["assemble"] + t["solve"], plan.iterations,
                      plan.fallback))
         x = rollout(model, x, np.tile(plan.first_input, (10, 1)), 0.01)[-1]
-    arr = np.array(rows[1:], dtype=float)
-    stats = {name: {"median": float(np.median(arr[:, i])),
-                    "p99": float(np.percentile(arr[:, i], 99))}
-             for i, name in enumerate(("linearize", "assemble", "solve", "step"))}
-    return {"agent": model.kind, "backend": backend, "cold_start_ms": rows[0][3],
-            **stats, "iterations_median": float(np.median(arr[:, 4])),
-            "fallbacks": int(arr[:, 5].sum()),
-            "final_error_m": float(np.linalg.norm(model.C @ x - model.C @ model.H_x @ THETA))}
+        if reached is None and np.linalg.norm(model.C @ x - target) <= REACHED_M:
+            reached = k + 1
+    return np.array(rows, dtype=float), reached, float(np.linalg.norm(model.C @ x - target))
+
+
+def run_loop(model: Any, backend: str, steps: int, repeats: int = 1) -> dict[str, Any]:
+    """The closed loop of one agent, ``repeats`` times from scratch (a new MPC each time).
+
+    Returns a record with statistics over steps 1..steps-1 (the cold start excluded) of every
+    repeat pooled (``linearize``, ``assemble``, ``solve``, ``step``), the same over the approach
+    alone (``approach``: steps 1..k, k the first step whose output is within 0.1 m of theta) and,
+    when the repeats made the same iterations at every step (the loop is deterministic), over
+    the per-step minimum across repeats (``min_of_repeats``, the machine's noise removed).
+    """
+    runs = [_one_loop(model, backend, steps) for _ in range(repeats)]
+    arrays = [r[0] for r in runs]
+    reached = runs[0][1]
+    k_end = (reached if reached is not None else steps)
+    pooled = np.concatenate([a[1:] for a in arrays])
+    approach = np.concatenate([a[1:k_end] for a in arrays])
+    same = all(np.array_equal(a[:, 4], arrays[0][:, 4]) for a in arrays)
+    record: dict[str, Any] = {
+        "agent": model.kind, "backend": backend, "steps": steps, "repeats": repeats,
+        "cold_start_ms": float(np.median([a[0, 3] for a in arrays])), **_stats(pooled),
+        "approach": {"steps": k_end - 1, **_stats(approach)},
+        "deterministic": bool(same),
+        "reached_s": None if reached is None else round(0.1 * reached, 1),
+        "iterations_median": float(np.median(arrays[0][1:, 4])),
+        "fallbacks": int(sum(a[:, 5].sum() for a in arrays)),
+        "final_error_m": runs[0][2]}
+    if same and repeats > 1:
+        least = np.min(np.stack([a[1:] for a in arrays]), axis=0)
+        record["min_of_repeats"] = {**_stats(least), "approach": _stats(least[: k_end - 1])}
+    return record
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run every requested backend for both agents and print a table (and JSON with --json)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, default=150)
+    parser.add_argument("--steps", type=int, default=200)
+    parser.add_argument("--repeats", type=int, default=3,
+                        help="closed loops per backend (statistics pool them)")
     parser.add_argument("--backends", default=",".join(
         b for b in available_backends() if b not in ("osqp_qpsolvers",)))
     parser.add_argument("--json", default=None)
@@ -65,21 +113,38 @@ def main(argv: list[str] | None = None) -> int:
     records = []
     for model in (Quadcopter(), Boat()):
         for backend in args.backends.split(","):
-            records.append(run_loop(model, backend, args.steps))
+            records.append(run_loop(model, backend, args.steps, args.repeats))
             r = records[-1]
+            a = r["approach"]
+            mn = r.get("min_of_repeats", {}).get("step", {})
+            nan = float("nan")
             print(f"{r['agent']:10s} {r['backend']:14s} step {r['step']['median']:7.3f} ms "
                   f"(p99 {r['step']['p99']:7.3f})  lin {r['linearize']['median']:.3f}  "
                   f"asm {r['assemble']['median']:.3f}  solve {r['solve']['median']:.3f}  "
                   f"iters {r['iterations_median']:.0f}  fallbacks {r['fallbacks']}  "
-                  f"error {r['final_error_m']:.1e} m", flush=True)
+                  f"error {r['final_error_m']:.1e} m  | approach ({a['steps']} steps, reached "
+                  f"{r['reached_s']} s): step {a['step']['median']:7.3f} ms "
+                  f"(p99 {a['step']['p99']:7.3f})  | min of repeats: step "
+                  f"{mn.get('median', nan):7.3f} ms (p99 {mn.get('p99', nan):.3f})",
+                  flush=True)
     by = {(r["agent"], r["backend"]): r for r in records}
-    if ("quadcopter", "osqp") in by and ("quadcopter", "osqp_fresh") in by:
-        ratio = (by["quadcopter", "osqp_fresh"]["step"]["median"]
-                 / by["quadcopter", "osqp"]["step"]["median"])
-        print(f"osqp warm vs set-up-every-step (quadcopter): {ratio:.2f}x faster")
-    if ("boat", "osqp") in by and ("quadcopter", "osqp") in by:
-        ratio = by["boat", "osqp"]["step"]["median"] / by["quadcopter", "osqp"]["step"]["median"]
-        print(f"boat step / quadcopter step (osqp): {ratio:.2f}")
+    for title, key in (("pooled repeats", None), ("per-step minimum of repeats", "min_of_repeats")):
+        def med(agent: str, backend: str, approach: bool, key: str | None = key) -> float:
+            r = by[agent, backend] if key is None else by[agent, backend].get(key)
+            if r is None:
+                return float("nan")
+            return float((r["approach"] if approach else r)["step"]["median"])
+
+        if ("quadcopter", "osqp") in by and ("quadcopter", "osqp_fresh") in by:
+            loop = med("quadcopter", "osqp_fresh", False) / med("quadcopter", "osqp", False)
+            appr = med("quadcopter", "osqp_fresh", True) / med("quadcopter", "osqp", True)
+            print(f"[{title}] osqp warm vs set-up-every-step (quadcopter): {loop:.2f}x over the "
+                  f"loop, {appr:.2f}x over the approach")
+        if ("boat", "osqp") in by and ("quadcopter", "osqp") in by:
+            loop = med("boat", "osqp", False) / med("quadcopter", "osqp", False)
+            appr = med("boat", "osqp", True) / med("quadcopter", "osqp", True)
+            print(f"[{title}] boat step / quadcopter step (osqp): {loop:.2f} over the loop, "
+                  f"{appr:.2f} over the approach")
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:
             json.dump(records, fh, indent=1)

@@ -40,7 +40,7 @@ from ltv_mpc.discretize import rollout
 from ltv_mpc.errors import ConfigError, DimensionError, bad_value, check_fields
 from ltv_mpc.models.base import FloatArray, Model
 from ltv_mpc.qp.assemble import QPProblem, TerminalCone
-from ltv_mpc.qp.fused import PlanNumbers, StepWriter, write_cut_rows
+from ltv_mpc.qp.fused import PlanNumbers, StepWriter, tangent_cut_into, write_cut_rows
 from ltv_mpc.qp.layout import build_layout
 from ltv_mpc.solvers.base import Backend, SolveResult, SolveStatus, backend_info, make_backend
 
@@ -632,11 +632,22 @@ class MPC:
     def _write_step(self, prob: QPProblem, x0: FloatArray, U_ref: FloatArray,
                     x_bar: FloatArray, u_bar: FloatArray, alpha: float, proximal: float) -> None:
         """Write the QP of the last ``self._writer.linearize`` (and its terminal rows)."""
+        prob.A_changed = True
+        if self.layout.terminal_rows == "cuts":
+            # the remembered cuts stay (valid for any centre and radius); the reference's
+            # terminal state adds one, all in the same compiled call
+            mem = self.memory
+            if mem.cut_G is None:
+                mem.cut_G = np.zeros((self.layout.n_term, self.model.nx))
+            slot = mem.cut_count % self.layout.n_term
+            if self._writer.assemble(prob.q, prob.l, prob.u, x0, U_ref, x_bar, u_bar, proximal,
+                                     self.options.slack_weight, self._trust,
+                                     cuts=(mem.cut_G, mem.cut_count, alpha)):
+                mem.cut_count += 1
+                mem.fresh_slots.append(slot)
+            return
         self._writer.assemble(prob.q, prob.l, prob.u, x0, U_ref, x_bar, u_bar, proximal,
                               self.options.slack_weight, self._trust)
-        prob.A_changed = True
-        if self.terminal == "none":
-            return
         if prob.terminal_cone is not None:
             prob.terminal_cone.x_bar = x_bar
             prob.terminal_cone.alpha = alpha
@@ -644,29 +655,18 @@ class MPC:
             pt = self._polytope
             offset = pt.h * alpha + pt.H @ x_bar
             prob.u[self.layout.rows_term] = offset
-        elif self.terminal == "ellipsoid":
-            self._start_cuts(self._writer.X_ref[-1], x_bar, alpha)
 
     # -- cutting planes ------------------------------------------------------------------------
-    def _start_cuts(self, x_ref_N: FloatArray, x_bar: FloatArray, alpha: float) -> None:
-        """Keep the remembered cuts (valid for any centre and radius), add the reference's."""
-        self._add_cut(x_ref_N - x_bar)
-        self._write_cuts(x_bar, alpha)
-
     def _add_cut(self, d: FloatArray) -> bool:
-        """Remember the tangent cut in the direction ``d`` (``None`` for ``d = 0``)."""
-        P = self.P_terminal
-        Pd = P @ d
-        norm2 = float(d @ Pd)
-        if norm2 <= 1e-24:
-            return False
+        """Remember the tangent cut in the direction ``d`` (false for ``d = 0``)."""
         # Stable slots: a cut keeps its row (and so its dual) until the oldest is overwritten,
         # which keeps the dual warm start meaningful; the overwritten row's dual restarts at 0.
         mem = self.memory
         if mem.cut_G is None:
             mem.cut_G = np.zeros((self.layout.n_term, self.model.nx))
         slot = mem.cut_count % self.layout.n_term
-        mem.cut_G[slot] = Pd / np.sqrt(norm2)  # terminal_sets.tangent_cut, inlined
+        if not tangent_cut_into(np.ascontiguousarray(d), self.P_terminal, mem.cut_G[slot]):
+            return False
         mem.cut_count += 1
         mem.fresh_slots.append(slot)
         return True

@@ -180,6 +180,60 @@ def write_cut_rows(A_data: Any, pos_cut: Any, lo: Any, hi: Any, rows_term: Any, 
             hi[rows_term[r]] = np.inf
 
 
+@njit(cache=True)
+def tangent_cut_into(d: Any, P: Any, out: Any) -> bool:
+    """``out = P d / ||d||_P`` (:func:`terminal_sets.tangent_cut`); false, untouched, if d = 0."""
+    nx = d.shape[0]
+    Pd = np.empty(nx)
+    norm2 = 0.0
+    for i in range(nx):
+        acc = 0.0
+        for j in range(nx):
+            acc += P[i, j] * d[j]
+        Pd[i] = acc
+        norm2 += d[i] * acc
+    if norm2 <= 1e-24:
+        return False
+    scale = 1.0 / np.sqrt(norm2)
+    for i in range(nx):
+        out[i] = Pd[i] * scale
+    return True
+
+
+@njit(cache=True)
+def add_cut_and_write(A_data: Any, pos_cut: Any, lo: Any, hi: Any, rows_term: Any, G: Any,
+                      count: int, x_N: Any, x_bar: Any, P: Any, alpha: float) -> bool:
+    """The tangent cut at ``x_N - x_bar`` into slot ``count % n_term``, then every cut row.
+
+    ``count`` is the number of cuts added so far (the slots fill in order, then the oldest is
+    overwritten). Returns whether a cut was added (not when ``x_N = x_bar``).
+    """
+    n_term, nx = pos_cut.shape
+    d = np.empty(nx)
+    for i in range(nx):
+        d[i] = x_N[i] - x_bar[i]
+    added = tangent_cut_into(d, P, G[count % n_term])
+    total = count + 1 if added else count
+    write_cut_rows(A_data, pos_cut, lo, hi, rows_term, G, min(total, n_term), x_bar, alpha)
+    return added
+
+
+@njit(cache=True)
+def _write_and_cut(x0: Any, U_ref: Any, X_ref: Any, Ad: Any, Bd: Any, F: Any, A_data: Any,
+                   pos_Ad: Any, ai: Any, aj: Any, pos_Bd: Any, bi: Any, bj: Any, q: Any, lo: Any,
+                   hi: Any, z: Any, rows_init: Any, rows_dyn: Any, rows_ubox: Any, x_cols: Any,
+                   u_cols: Any, s_col: int, Q: Any, R: Any, Pt: Any, dt: float, x_bar: Any,
+                   u_bar: Any, proximal: float, slack_linear: float, u_lower: Any, u_upper: Any,
+                   trust: Any, pos_cut: Any, rows_term: Any, G: Any, count: int,
+                   alpha: float) -> bool:
+    """:func:`_write`, then the cut at the reference's terminal state (``add_cut_and_write``)."""
+    _write(x0, U_ref, X_ref, Ad, Bd, F, A_data, pos_Ad, ai, aj, pos_Bd, bi, bj, q, lo, hi, z,
+           rows_init, rows_dyn, rows_ubox, x_cols, u_cols, s_col, Q, R, Pt, dt, x_bar, u_bar,
+           proximal, slack_linear, u_lower, u_upper, trust)
+    return add_cut_and_write(A_data, pos_cut, lo, hi, rows_term, G, count,
+                             X_ref[X_ref.shape[0] - 1], x_bar, Pt, alpha)
+
+
 _FUSED: dict[type[Model], tuple[Callable[..., None], Callable[..., None]]] = {}
 
 
@@ -287,20 +341,32 @@ class StepWriter:
 
     def assemble(self, q: FloatArray, lo: FloatArray, hi: FloatArray, x0: FloatArray,
                  U_ref: FloatArray, x_bar: FloatArray, u_bar: FloatArray, proximal: float,
-                 slack_linear: float, trust: FloatArray) -> None:
+                 slack_linear: float, trust: FloatArray,
+                 cuts: tuple[FloatArray, int, float] | None = None) -> bool:
         """Write the values of the last :meth:`linearize` into the QP, in place.
 
         Writes ``layout.A.data`` (dynamics blocks), ``q``, ``lo``, ``hi`` (initial state,
         dynamics, input rows: the box intersected with ``|u - U_ref| <= trust``) and :attr:`z`
-        (the primal warm start: the reference, slack 0).
+        (the primal warm start: the reference, slack 0). With ``cuts = (G, count, alpha)`` it
+        also adds the tangent cut at the reference's terminal state to the remembered normals
+        ``G`` and writes the cut rows (:func:`add_cut_and_write`); returns whether it added one.
         """
         rows_init, rows_dyn, rows_ubox, x_cols, u_cols = self._rows
         pos_Ad, ai, aj, pos_Bd, bi, bj = self._ints
-        _write(x0, U_ref, self.X_ref, self.Ad, self.Bd, self.F, self.layout.A.data,
-               pos_Ad, ai, aj, pos_Bd, bi, bj, q, lo, hi, self.z, rows_init, rows_dyn,
-               rows_ubox, x_cols, u_cols,
-               self.layout.s_col, self.Q, self.R, self.Pt, self.dt, x_bar, u_bar,
-               float(proximal), float(slack_linear), self.u_lower, self.u_upper, trust)
+        lay = self.layout
+        if cuts is None:
+            _write(x0, U_ref, self.X_ref, self.Ad, self.Bd, self.F, lay.A.data, pos_Ad, ai, aj,
+                   pos_Bd, bi, bj, q, lo, hi, self.z, rows_init, rows_dyn, rows_ubox, x_cols,
+                   u_cols, lay.s_col, self.Q, self.R, self.Pt, self.dt, x_bar, u_bar,
+                   float(proximal), float(slack_linear), self.u_lower, self.u_upper, trust)
+            return False
+        G, count, alpha = cuts
+        return bool(_write_and_cut(
+            x0, U_ref, self.X_ref, self.Ad, self.Bd, self.F, lay.A.data, pos_Ad, ai, aj, pos_Bd,
+            bi, bj, q, lo, hi, self.z, rows_init, rows_dyn, rows_ubox, x_cols, u_cols, lay.s_col,
+            self.Q, self.R, self.Pt, self.dt, x_bar, u_bar, float(proximal),
+            float(slack_linear), self.u_lower, self.u_upper, trust, lay.pos_cut, lay.rows_term,
+            G, int(count), float(alpha)))
 
     def read_plan(self, z: FloatArray, U_ref: FloatArray, x0: FloatArray, x_bar: FloatArray,
                   u_bar: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray,

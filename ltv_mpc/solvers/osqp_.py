@@ -137,18 +137,19 @@ class OsqpBackend:
                 self._ext.solve()
                 info = self._ext.info
                 solution = self._ext.solution
+                # each access returns a new array that owns its data: no copy needed
                 raw, iters, x, y = str(info.status), int(info.iter), solution.x, solution.y
             else:
                 res = self._solver.solve(raise_error=False)
-                raw, iters, x, y = str(res.info.status), int(res.info.iter), res.x, res.y
+                raw, iters = str(res.info.status), int(res.info.iter)
+                x = None if res.x is None else np.array(res.x)
+                y = None if res.y is None else np.array(res.y)
         except Exception as exc:  # noqa: BLE001 - any solver fault becomes a status
             return SolveResult(status=SolveStatus.FAILED, x=None, y=None, iterations=-1,
                                solve_ms=1e3 * (time.perf_counter() - start),
                                raw_status=f"exception: {exc}")
         elapsed = 1e3 * (time.perf_counter() - start)
         status = _STATUS.get(raw.lower(), SolveStatus.FAILED)
-        x = None if x is None else np.array(x)
-        y = None if y is None else np.array(y)
         return SolveResult(status=checked(status, x), x=x, y=y, iterations=iters,
                            solve_ms=elapsed, raw_status=raw)
 

@@ -83,3 +83,22 @@ def test_plan_numbers_equal_their_definitions(which, quad_setup, boat_setup):
     assert plan.terminal.distance == pytest.approx(np.sqrt(d @ P @ d), rel=1e-10)
     assert plan.terminal.nominal_distance == pytest.approx(np.sqrt(dn @ P @ dn), rel=1e-10)
     assert np.all(plan.inputs >= model.u_lower) and np.all(plan.inputs <= model.u_upper)
+
+
+def test_compiled_tangent_cut_equals_the_reference(quad_setup):
+    from ltv_mpc.qp.fused import tangent_cut_into
+    from terminal_sets import tangent_cut
+
+    P = quad_setup[3]["terminal_weight"]
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        d = rng.normal(size=9)
+        out = np.full(9, np.nan)
+        assert tangent_cut_into(d, P, out)
+        np.testing.assert_allclose(out, tangent_cut(d, P), rtol=1e-12)
+        # the plane touches the ellipsoid ||d'||_P <= 1 at d / ||d||_P
+        e = d / np.sqrt(d @ P @ d)
+        assert out @ e == pytest.approx(1.0, rel=1e-12)
+    untouched = np.full(9, 7.0)
+    assert not tangent_cut_into(np.zeros(9), P, untouched)
+    assert np.all(untouched == 7.0)
