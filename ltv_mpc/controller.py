@@ -437,6 +437,11 @@ class MPC:
         backend.setup(prob)
         self.backend = backend
         self._current_prox = opts.cold_start_proximal
+        # compile (or load) every kernel of the real-time step now, not in the first steps
+        self._writer.read_plan(self._writer.z, U0, x_bar, x_bar, u_bar)
+        tangent_cut_into(np.ones(m.nx), self.P_terminal, np.empty(m.nx))
+        if rows == "cuts":
+            self._write_cuts(x_bar, self.alpha_bar)
 
     def _set_weights(self, prob: QPProblem, proximal: float) -> None:
         prob.set_weights(Q=self.Q, R=self.R, P_terminal=self.P_terminal, dt=self.dt,

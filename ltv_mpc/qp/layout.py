@@ -351,10 +351,15 @@ def _shift_map(layout: QPLayout) -> IntArray:
 
 
 def _shift_row_map(layout: QPLayout) -> IntArray:
-    """Index map of the duals: stage-indexed row blocks move one stage earlier."""
+    """Index map of the duals: stage-indexed row blocks move one stage earlier.
+
+    The initial-state rows ``x_0 = x(t_k)`` take the duals of the first dynamics rows, which
+    carry ``+I`` on ``x_1``: the new ``x_0`` is the old ``x_1``, so its costate is theirs.
+    """
     idx = np.arange(layout.m)
     for rows in (layout.rows_dyn, layout.rows_xbox, layout.rows_ubox, layout.rows_norm):
         if rows.size:
             src = np.minimum(np.arange(rows.shape[0]) + 1, rows.shape[0] - 1)
             idx[rows.ravel()] = rows[src].ravel()
+    idx[layout.rows_init] = layout.rows_dyn[0]
     return idx
