@@ -158,6 +158,7 @@ class BenchConfig:
     budget_ms: float = BUDGET_MS
     boat_baseline: bool = True
     scaling_backends: tuple[str, ...] = ("osqp", "clarabel")
+    repeats: int = 1
 
 
 def default_backends(quick: bool) -> tuple[str, ...]:
@@ -284,29 +285,45 @@ def _mpc(scenario: Any, setup: SingleAgentSetup, backend: str, N: int) -> MPC:
                             terminal=scenario.terminal, solver=backend)
 
 
-def _loop_record(setup: SingleAgentSetup, name: str, run: Any, cfg: BenchConfig,
-                 phases: dict[str, list[float]] | None) -> dict[str, Any]:
+def _loop_record(setup: SingleAgentSetup, name: str, runs: list[Any], cfg: BenchConfig,
+                 phases: list[dict[str, list[float]]] | None) -> dict[str, Any]:
+    """The record of ``cfg.repeats`` runs of the same single-agent loop.
+
+    Step statistics pool the repeats (first step of each excluded); ``step_ms_min_of_repeats``
+    takes, step by step, the fastest of the repeats (the loop is the same every time, so this
+    removes the machine's noise) before the statistics. Cost, landing and iterations are those
+    of the first run; ``cost_spread`` is the largest difference of the cost between repeats.
+    """
     s = cfg.scenario
-    total = np.asarray(run.total_ms, dtype=float)
-    rest = total[1:]
-    cost = closed_loop_cost(setup.model, run.states, run.inputs, setup.theta,
-                            setup.spec.Q_diagonal, setup.spec.R_diagonal, s.dt)
+    run = runs[0]
+    totals = [np.asarray(r.total_ms, dtype=float) for r in runs]
+    rest = np.concatenate([t[1:] for t in totals])
+    least = np.min(np.stack([t[1:] for t in totals]), axis=0)
+    costs = [closed_loop_cost(setup.model, r.states, r.inputs, setup.theta,
+                              setup.spec.Q_diagonal, setup.spec.R_diagonal, s.dt) for r in runs]
     y = run.states @ setup.model.C.T
     final_error = float(np.linalg.norm(y[-1] - setup.theta))
     iters = np.asarray(run.iterations, dtype=float)
-    phase_ms = ({p: step_stats(np.asarray(v)[1:])["median"] for p, v in phases.items()}
-                if phases is not None else
-                {"linearize": step_stats(run.linearize_ms[1:])["median"],
-                 "solve": step_stats(run.solve_ms[1:])["median"]})
+    if phases is not None:
+        phase_ms = {p: step_stats(np.concatenate([np.asarray(ph[p])[1:] for ph in phases]))
+                    ["median"] for p in phases[0]}
+    else:
+        phase_ms = {p: step_stats(np.concatenate([np.asarray(getattr(r, f"{p}_ms"))[1:]
+                                                  for r in runs]))["median"]
+                    for p in ("linearize", "solve")}
     return {
         "agent": setup.kind, "backend": name, "name": name, "loop": "single-agent",
-        "steps": len(total), "first_step_ms": float(total[0]) if len(total) else None,
-        "step_ms": step_stats(rest), "phases_ms": phase_ms,
+        "steps": len(totals[0]), "repeats": len(runs),
+        "first_step_ms": float(np.median([t[0] for t in totals])) if len(totals[0]) else None,
+        "step_ms": step_stats(rest), "step_ms_min_of_repeats": step_stats(least),
+        "phases_ms": phase_ms,
         "iterations": {"median": float(np.median(iters)), "max": int(np.max(iters))},
         "deadline_misses": deadline_misses(rest, 1e3 * s.dt, cfg.budget_ms),
-        "closed_loop_cost": cost, "landed": _reached(setup, y, s),
+        "closed_loop_cost": costs[0], "cost_spread": float(max(costs) - min(costs)),
+        "landed": _reached(setup, y, s),
         "final_error_m": final_error, "success_steps": int(np.sum(run.success)),
-        "speedup": {}, "cost_gap_pct": {}, "_samples": rest.tolist(),
+        "speedup": {}, "speedup_min_of_repeats": {}, "cost_gap_pct": {},
+        "_samples": rest.tolist(),
     }
 
 
@@ -316,6 +333,18 @@ def _reached(setup: SingleAgentSetup, y: FloatArray, s: Any) -> bool:
     return bool(np.all(d[:2] <= 0.5 * s.platform_size) and d[2] <= s.landing_tolerance)
 
 
+def _repeat(ctrl: Any, setup: SingleAgentSetup, cfg: BenchConfig,
+            phases: bool) -> tuple[list[Any], list[dict[str, list[float]]] | None]:
+    """``cfg.repeats`` closed loops of one controller, each from a reset (a cold start)."""
+    runs, recorded = [], []
+    for _ in range(max(cfg.repeats, 1)):
+        runs.append(closed_loop(ctrl, setup.model, setup.x0, setup.theta,
+                                steps=cfg.single_steps, dt=cfg.scenario.dt))
+        if phases:
+            recorded.append({p: list(v) for p, v in ctrl.phases.items()})
+    return runs, (recorded if phases else None)
+
+
 def single_agent_records(cfg: BenchConfig, setup: SingleAgentSetup) -> list[dict[str, Any]]:
     """Every backend in the single-agent loop of one vehicle."""
     s = cfg.scenario
@@ -323,9 +352,8 @@ def single_agent_records(cfg: BenchConfig, setup: SingleAgentSetup) -> list[dict
     out = []
     for backend in cfg.backends:
         ctrl = MPCLoopController(_mpc(s, setup, backend, N))
-        run = closed_loop(ctrl, setup.model, setup.x0, setup.theta, steps=cfg.single_steps,
-                          dt=s.dt)
-        out.append(_loop_record(setup, backend, run, cfg, ctrl.phases))
+        runs, phases = _repeat(ctrl, setup, cfg, phases=True)
+        out.append(_loop_record(setup, backend, runs, cfg, phases))
     return out
 
 
@@ -342,9 +370,8 @@ def baseline_records(cfg: BenchConfig, setup: SingleAgentSetup) -> list[dict[str
     }
     out = []
     for name, ctrl in controllers.items():
-        run = closed_loop(ctrl, setup.model, setup.x0, setup.theta, steps=cfg.single_steps,
-                          dt=s.dt)
-        out.append(_loop_record(setup, name, run, cfg, None))
+        runs, _ = _repeat(ctrl, setup, cfg, phases=False)
+        out.append(_loop_record(setup, name, runs, cfg, None))
     return out
 
 
@@ -376,6 +403,10 @@ def compare(records: list[dict[str, Any]], baselines: list[dict[str, Any]]) -> N
                 continue
             med = r["step_ms"]["median"]
             r["speedup"][b["name"]] = b["step_ms"]["median"] / med if med > 0 else None
+            if "step_ms_min_of_repeats" in r and "step_ms_min_of_repeats" in b:
+                least = r["step_ms_min_of_repeats"]["median"]
+                r["speedup_min_of_repeats"][b["name"]] = (
+                    b["step_ms_min_of_repeats"]["median"] / least if least > 0 else None)
             if r["loop"] == "single-agent" and b["closed_loop_cost"] > 0:
                 r["cost_gap_pct"][b["name"]] = (100.0 * (r["closed_loop_cost"]
                                                          - b["closed_loop_cost"])
@@ -431,10 +462,13 @@ def run_bench(cfg: BenchConfig, *, log: Any = print) -> dict[str, Any]:
                      "agents": [a.kind for a in s.agents]},
         "budget_ms": cfg.budget_ms, "period_ms": 1e3 * s.dt,
         "single_agent_loop": {
-            "steps": cfg.single_steps, "theta": setups[0].theta.tolist() if setups else None,
-            "note": ("single agent, fixed theta(t0), undisturbed RK4 plant; speed-up and "
+            "steps": cfg.single_steps, "repeats": cfg.repeats,
+            "theta": setups[0].theta.tolist() if setups else None,
+            "note": ("single agent, fixed theta(t0), undisturbed RK4 plant, run `repeats` times "
+                     "from a cold start; step statistics pool the repeats; speed-up and "
                      "cost-gap ratios are computed in this loop (speed-up is also given for "
-                     "the scenario records, against the same baseline medians)")},
+                     "the scenario records, against the same baseline medians); "
+                     "speedup_min_of_repeats uses the per-step minimum over the repeats")},
         "baselines_note": note,
         "baselines": baselines, "records": records, "scaling": scaling,
     }
@@ -472,6 +506,18 @@ def format_table(doc: dict[str, Any]) -> str:
         line += "".join(f" {_num(r['speedup'].get(n)):>12}" for n in names)
         line += "".join(f" {_num(r['cost_gap_pct'].get(n)):>11}" for n in names)
         lines.append(line)
+    fastest = [r for r in doc["records"]
+               if r["loop"] == "single-agent" and r.get("speedup_min_of_repeats")]
+    if fastest:
+        lines.append("")
+        lines.append(f"single-agent loop, {fastest[0]['repeats']} repeats: speed-up over each "
+                     "baseline as the ratio of the pooled medians, and of the medians of the "
+                     "per-step minimum over the repeats (the machine's noise removed)")
+        for r in fastest:
+            ratios = ", ".join(
+                f"x{n} {_num(r['speedup'].get(n))} / {_num(r['speedup_min_of_repeats'].get(n))}"
+                for n in names)
+            lines.append(f"  {r['agent']:<10} {r['backend']:<15} {ratios}")
     if doc["scaling"]:
         lines.append("")
         lines.append(f"{'agent':<10} {'backend':<10} {'N':>4} {'median ms':>10}")
@@ -552,6 +598,16 @@ def _int_list(text: str) -> tuple[int, ...]:
     return values
 
 
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=PROG, description="Timing benchmark of the closed loop.")
     p.add_argument("scenario", nargs="?", default="nominal",
@@ -565,6 +621,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="comma-separated horizons N for the scaling (default 10,20,30,50,80)")
     p.add_argument("--duration", type=float, help="override the scenario duration, in s")
     p.add_argument("--no-baselines", action="store_true", help="skip IPOPT and qpmpc")
+    p.add_argument("--repeats", type=_positive_int, default=None,
+                   help="runs of each single-agent loop, pooled (default 3, 1 with --quick)")
     return p
 
 
@@ -596,7 +654,8 @@ def config_from_args(args: argparse.Namespace) -> BenchConfig:
                        single_steps=15 if args.quick else 40,
                        scaling_steps=8 if args.quick else 25,
                        baselines=not args.no_baselines,
-                       scaling_backends=("osqp",) if args.quick else ("osqp", "clarabel"))
+                       scaling_backends=("osqp",) if args.quick else ("osqp", "clarabel"),
+                       repeats=args.repeats or (1 if args.quick else 3))
 
 
 def bench_command(argv: list[str]) -> int:

@@ -76,6 +76,33 @@ def test_compare_ratios() -> None:
     assert scen["speedup"] == {"ipopt_nmpc": pytest.approx(5.0)} and scen["cost_gap_pct"] == {}
 
 
+def test_repeats_pool_and_per_step_minimum() -> None:
+    from benchmarks.baselines import ClosedLoopRun
+    from benchmarks.bench import _loop_record, single_agent_setups
+
+    scenario = load_scenario("nominal")
+    setup = single_agent_setups(scenario)[0]
+    cfg = BenchConfig(scenario=scenario, backends=("osqp",), horizons=(10,), single_steps=4,
+                      scaling_steps=3, repeats=2)
+    X = np.tile(setup.x0, (5, 1))
+    U = np.zeros((4, setup.model.nu))
+
+    def run(total_ms: list[float]) -> ClosedLoopRun:
+        t = np.array(total_ms)
+        return ClosedLoopRun(states=X, inputs=U, iterations=np.array([9, 3, 2, 2]),
+                             success=np.ones(4, bool), linearize_ms=0.1 * t, solve_ms=0.8 * t,
+                             total_ms=t, slack=np.zeros(4))
+
+    rec = _loop_record(setup, "fake", [run([50.0, 1.0, 5.0, 3.0]), run([60.0, 4.0, 2.0, 3.0])],
+                       cfg, None)
+    # the first (cold-start) step of each repeat is left out; the rest is pooled
+    assert rec["step_ms"] == step_stats([1.0, 5.0, 3.0, 4.0, 2.0, 3.0])
+    assert rec["step_ms_min_of_repeats"] == step_stats([1.0, 2.0, 3.0])
+    assert rec["first_step_ms"] == pytest.approx(55.0)
+    assert rec["repeats"] == 2 and rec["cost_spread"] == 0.0
+    assert rec["phases_ms"]["solve"] == pytest.approx(0.8 * 3.0)
+
+
 @pytest.fixture(scope="module")
 def tiny_doc() -> dict:
     """A tiny run: 0.5 s of the nominal scenario, two backends, short loops."""
