@@ -2,15 +2,16 @@
 
 Runs the closed loop of the core-engine tests on the nonlinear plant (RK4 substeps of 10 ms):
 the quadcopter from rest at [4, 2, 5] and the boat from [-3, -1.5], both to theta = [0, 0, 0],
-for ``--steps`` samples (default 200, the 20 s of the test), once per backend. It prints median
-and p99 of the per-step time split into linearize / assemble / solve (``step`` is their sum),
-over the whole loop and over the approach alone (until the output is within 0.1 m of theta;
-after that the vehicle holds its position and most steps take one or two ADMM iterations). The
-``osqp_fresh`` backend sets OSQP up afresh at every step: the naive path, the in-run reference.
-The first (cold-start) step is excluded from the statistics and reported apart. Each loop runs
-``--repeats`` times from scratch; the statistics pool the repeats, and, the loop being
-deterministic, the per-step minimum over the repeats gives the same figures with the machine's
-noise (other processes, frequency changes) removed.
+for ``--steps`` samples (default 200, the 20 s of the test), per backend, the two vehicles in
+lockstep (one step of each in turn, so that their ratio is measured under the same machine
+state). It prints median and p99 of the per-step time split into linearize / assemble / solve
+(``step`` is their sum), over the whole loop and over the approach alone (until the output is
+within 0.1 m of theta; after that the vehicle holds its position and most steps take one or two
+ADMM iterations). The ``osqp_fresh`` backend sets OSQP up afresh at every step: the naive path,
+the in-run reference. The first (cold-start) step is excluded from the statistics and reported
+apart. Each loop runs ``--repeats`` times from scratch; the statistics pool the repeats, and,
+the loop being deterministic, the per-step minimum over the repeats gives the same figures with
+the machine's noise (other processes, frequency changes) removed.
 
 Usage::
 
@@ -46,39 +47,43 @@ def _stats(arr: np.ndarray) -> dict[str, dict[str, float]]:
             for i, name in enumerate(PHASES)}
 
 
-def _one_loop(model: Any, backend: str, steps: int) -> tuple[np.ndarray, int | None, float]:
-    """One closed loop: rows (linearize, assemble, solve, step, iterations, fallback) per step,
-    the step at which the output is within 0.1 m of theta (``None`` if never), final error."""
-    Q, R = WEIGHTS[model.kind]
-    mpc = MPC(model, horizon=3.0, dt=0.1, Q=Q, R=R, solver=backend)
-    x = np.zeros(model.nx)
-    start = STARTS[model.kind]
-    x[: len(start)] = start
-    target = model.C @ model.H_x @ THETA
-    rows = []
-    reached = None
-    for k in range(steps):
-        plan = mpc.solve(x, THETA)
-        t = plan.timing
-        rows.append((t["linearize"], t["assemble"], t["solve"],
-                     t["linearize"] + t["assemble"] + t["solve"], plan.iterations,
-                     plan.fallback))
-        x = rollout(model, x, np.tile(plan.first_input, (10, 1)), 0.01)[-1]
-        if reached is None and np.linalg.norm(model.C @ x - target) <= REACHED_M:
-            reached = k + 1
-    return np.array(rows, dtype=float), reached, float(np.linalg.norm(model.C @ x - target))
+def _lockstep(models: list[Any], backend: str, steps: int,
+              ) -> list[tuple[np.ndarray, int | None, float]]:
+    """The closed loops of several agents advanced in turn, step by step, so that every agent
+    sees the same state of the machine (the ratios between them are then not hit by its drifts).
 
-
-def run_loop(model: Any, backend: str, steps: int, repeats: int = 1) -> dict[str, Any]:
-    """The closed loop of one agent, ``repeats`` times from scratch (a new MPC each time).
-
-    Returns a record with statistics over steps 1..steps-1 (the cold start excluded) of every
-    repeat pooled (``linearize``, ``assemble``, ``solve``, ``step``), the same over the approach
-    alone (``approach``: steps 1..k, k the first step whose output is within 0.1 m of theta) and,
-    when the repeats made the same iterations at every step (the loop is deterministic), over
-    the per-step minimum across repeats (``min_of_repeats``, the machine's noise removed).
+    Per agent: rows (linearize, assemble, solve, step, iterations, fallback) per step, the step at
+    which the output is within 0.1 m of theta (``None`` if never), and the final error.
     """
-    runs = [_one_loop(model, backend, steps) for _ in range(repeats)]
+    mpcs, xs, targets = [], [], []
+    for model in models:
+        Q, R = WEIGHTS[model.kind]
+        mpcs.append(MPC(model, horizon=3.0, dt=0.1, Q=Q, R=R, solver=backend))
+        x = np.zeros(model.nx)
+        start = STARTS[model.kind]
+        x[: len(start)] = start
+        xs.append(x)
+        targets.append(model.C @ model.H_x @ THETA)
+    rows: list[list[tuple[float, ...]]] = [[] for _ in models]
+    reached: list[int | None] = [None for _ in models]
+    for k in range(steps):
+        for i, (model, mpc) in enumerate(zip(models, mpcs, strict=True)):
+            plan = mpc.solve(xs[i], THETA)
+            t = plan.timing
+            rows[i].append((t["linearize"], t["assemble"], t["solve"],
+                            t["linearize"] + t["assemble"] + t["solve"], plan.iterations,
+                            plan.fallback))
+            xs[i] = rollout(model, xs[i], np.tile(plan.first_input, (10, 1)), 0.01)[-1]
+            if reached[i] is None and np.linalg.norm(model.C @ xs[i] - targets[i]) <= REACHED_M:
+                reached[i] = k + 1
+    return [(np.array(rows[i], dtype=float), reached[i],
+             float(np.linalg.norm(model.C @ xs[i] - targets[i])))
+            for i, model in enumerate(models)]
+
+
+def _record(model: Any, backend: str, steps: int,
+            runs: list[tuple[np.ndarray, int | None, float]]) -> dict[str, Any]:
+    """Statistics of the repeats of one agent's loop (see :func:`run_loops`)."""
     arrays = [r[0] for r in runs]
     reached = runs[0][1]
     k_end = (reached if reached is not None else steps)
@@ -86,7 +91,7 @@ def run_loop(model: Any, backend: str, steps: int, repeats: int = 1) -> dict[str
     approach = np.concatenate([a[1:k_end] for a in arrays])
     same = all(np.array_equal(a[:, 4], arrays[0][:, 4]) for a in arrays)
     record: dict[str, Any] = {
-        "agent": model.kind, "backend": backend, "steps": steps, "repeats": repeats,
+        "agent": model.kind, "backend": backend, "steps": steps, "repeats": len(runs),
         "cold_start_ms": float(np.median([a[0, 3] for a in arrays])), **_stats(pooled),
         "approach": {"steps": k_end - 1, **_stats(approach)},
         "deterministic": bool(same),
@@ -94,10 +99,25 @@ def run_loop(model: Any, backend: str, steps: int, repeats: int = 1) -> dict[str
         "iterations_median": float(np.median(arrays[0][1:, 4])),
         "fallbacks": int(sum(a[:, 5].sum() for a in arrays)),
         "final_error_m": runs[0][2]}
-    if same and repeats > 1:
+    if same and len(runs) > 1:
         least = np.min(np.stack([a[1:] for a in arrays]), axis=0)
         record["min_of_repeats"] = {**_stats(least), "approach": _stats(least[: k_end - 1])}
     return record
+
+
+def run_loops(models: list[Any], backend: str, steps: int,
+              repeats: int = 1) -> list[dict[str, Any]]:
+    """The agents' closed loops with one backend, in lockstep, ``repeats`` times from scratch.
+
+    One record per agent with statistics over steps 1..steps-1 (the cold start excluded) of every
+    repeat pooled (``linearize``, ``assemble``, ``solve``, ``step``), the same over the approach
+    alone (``approach``: steps 1..k, k the first step whose output is within 0.1 m of theta) and,
+    when the repeats made the same iterations at every step (the loop is deterministic), over
+    the per-step minimum across repeats (``min_of_repeats``, the machine's noise removed).
+    """
+    runs = [_lockstep(models, backend, steps) for _ in range(max(repeats, 1))]
+    return [_record(model, backend, steps, [r[i] for r in runs])
+            for i, model in enumerate(models)]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -111,22 +131,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", default=None)
     args = parser.parse_args(argv)
     records = []
-    for model in (Quadcopter(), Boat()):
-        for backend in args.backends.split(","):
-            records.append(run_loop(model, backend, args.steps, args.repeats))
-            r = records[-1]
-            a = r["approach"]
-            mn = r.get("min_of_repeats", {}).get("step", {})
-            nan = float("nan")
-            print(f"{r['agent']:10s} {r['backend']:14s} step {r['step']['median']:7.3f} ms "
-                  f"(p99 {r['step']['p99']:7.3f})  lin {r['linearize']['median']:.3f}  "
-                  f"asm {r['assemble']['median']:.3f}  solve {r['solve']['median']:.3f}  "
-                  f"iters {r['iterations_median']:.0f}  fallbacks {r['fallbacks']}  "
-                  f"error {r['final_error_m']:.1e} m  | approach ({a['steps']} steps, reached "
-                  f"{r['reached_s']} s): step {a['step']['median']:7.3f} ms "
-                  f"(p99 {a['step']['p99']:7.3f})  | min of repeats: step "
-                  f"{mn.get('median', nan):7.3f} ms (p99 {mn.get('p99', nan):.3f})",
-                  flush=True)
+    for backend in args.backends.split(","):
+        records += run_loops([Quadcopter(), Boat()], backend, args.steps, args.repeats)
+    for r in sorted(records, key=lambda rec: rec["agent"] != "quadcopter"):
+        a = r["approach"]
+        mn = r.get("min_of_repeats", {}).get("step", {})
+        nan = float("nan")
+        print(f"{r['agent']:10s} {r['backend']:14s} step {r['step']['median']:7.3f} ms "
+              f"(p99 {r['step']['p99']:7.3f})  lin {r['linearize']['median']:.3f}  "
+              f"asm {r['assemble']['median']:.3f}  solve {r['solve']['median']:.3f}  "
+              f"iters {r['iterations_median']:.0f}  fallbacks {r['fallbacks']}  "
+              f"error {r['final_error_m']:.1e} m  | approach ({a['steps']} steps, reached "
+              f"{r['reached_s']} s): step {a['step']['median']:7.3f} ms "
+              f"(p99 {a['step']['p99']:7.3f})  | min of repeats: step "
+              f"{mn.get('median', nan):7.3f} ms (p99 {mn.get('p99', nan):.3f})", flush=True)
     by = {(r["agent"], r["backend"]): r for r in records}
     for title, key in (("pooled repeats", None), ("per-step minimum of repeats", "min_of_repeats")):
         def med(agent: str, backend: str, approach: bool, key: str | None = key) -> float:
