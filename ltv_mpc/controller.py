@@ -214,8 +214,9 @@ class MPCOptions:
         Whether the terminal constraint has the exact-penalty slack (recommended).
     slack_weight
         Linear cost of the slack. It must exceed the terminal constraint's multiplier for the
-        penalty to be exact (the slack zero whenever the set is reachable); that multiplier
-        stayed below 10 on the reachable steps of the paper's cases. Much larger weights make
+        penalty to be exact (the slack zero whenever the set is reachable); the cut multipliers
+        of the quadcopter's reachable steps peaked at 9.4 (``nominal``) and 10.1 (``wind``).
+        Much larger weights make
         the out-of-reach QP nearly a linear programme in the slack, on which ADMM needs
         hundreds to thousands of iterations.
     max_fallbacks
