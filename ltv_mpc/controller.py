@@ -583,12 +583,13 @@ class MPC:
     # -- steps ---------------------------------------------------------------------------------
     def _delegated_step(self, x0: FloatArray, theta: FloatArray, alpha: float,
                         t_start: float) -> Plan:
-        """One real-time step on the conic delegate, used while the terminal set is out of reach.
+        """One real-time step on the conic delegate while the terminal set is out of reach.
 
-        With the exact-penalty slack active, the terminal multiplier equals ``slack_weight`` and
-        ADMM needs hundreds to thousands of iterations; the interior-point delegate solves the
-        same step (exact cone, same reference) in about ten. Back on the chosen backend as soon
-        as the plan reaches the set (slack zero).
+        Only with ``MPCOptions.delegate_out_of_reach``. With the exact-penalty slack active the
+        terminal multiplier equals ``slack_weight``; for a large weight ADMM then needs hundreds
+        to thousands of iterations, where the interior-point delegate solves the same step
+        (exact cone, same reference) in about ten. Back on the chosen backend as soon as the
+        plan reaches the set (slack zero).
         """
         delegate = self._delegate
         assert delegate is not None

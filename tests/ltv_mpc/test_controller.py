@@ -6,7 +6,7 @@ import control
 import numpy as np
 import pytest
 
-from ltv_mpc import MPC, ConfigError, SolverNotFound, available_backends
+from ltv_mpc import MPC, ConfigError, MPCOptions, SolverNotFound, available_backends
 from ltv_mpc.discretize import linearize, rollout
 from terminal_sets import discrete_riccati_weight
 
@@ -160,3 +160,38 @@ def test_terminal_constraint_holds_on_every_backend_when_feasible(quad_setup, te
         t = plan.terminal
         assert t.hard_satisfied and t.slack < 1e-4, (name, t)
         assert t.distance <= t.alpha * (1 + mpc.options.cut_tolerance) + 1e-5, (name, t)
+
+
+@pytest.mark.parametrize("delegate", [False, True])
+def test_out_of_reach_steps_on_osqp_or_on_the_conic_delegate(quad_setup, delegate):
+    """From 5 m up the terminal set is out of reach for the first steps (positive slack).
+
+    By default OSQP takes those steps itself; with ``delegate_out_of_reach`` they go to the
+    Clarabel delegate, and the plans say so, until the set is reachable again.
+    """
+    model, Q, R, extra = quad_setup
+    mpc = MPC(model, horizon=3.0, dt=0.1, Q=Q, R=R, **extra,
+              options={"delegate_out_of_reach": delegate})
+    x = np.zeros(9)
+    x[:3] = [4.0, 2.0, 5.0]
+    theta = np.zeros(3)
+    plans = []
+    for _ in range(12):
+        plans.append(mpc.solve(x, theta))
+        x = rollout(model, x, plans[-1].inputs[:1], 0.1)[1]
+    assert plans[0].terminal.slack > 0.0  # out of reach at t0
+    out_of_reach = [k for k in range(1, 12) if plans[k - 1].terminal.slack
+                    > mpc.options.cut_tolerance * mpc.alpha_bar]
+    assert out_of_reach, "the set should stay out of reach after the cold start"
+    for k in range(1, 12):
+        expected = "clarabel" if (delegate and k in out_of_reach) else "osqp"
+        assert plans[k].solver == expected, (k, plans[k].solver)
+        assert not plans[k].fallback
+    # reachable again: the slack is zero to the solver's tolerance and the hard set holds
+    last = plans[-1].terminal
+    assert last.slack <= mpc.options.cut_tolerance * mpc.alpha_bar and last.hard_satisfied
+
+
+def test_option_flags_must_be_booleans():
+    with pytest.raises(ConfigError, match="delegate_out_of_reach"):
+        MPCOptions(delegate_out_of_reach="yes")
