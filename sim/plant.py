@@ -9,7 +9,8 @@ Two integrators:
 ``"rk4"`` (default)
     ``substeps`` classical RK4 steps of ``dt / substeps`` with the model's compiled right-hand
     side, the disturbance held over each substep. With ``substeps = 10`` a step costs about
-    0.1 ms and agrees with ``solve_ivp`` to about 1e-8 m over a run.
+    0.02-0.03 ms and agrees with ``solve_ivp`` to about 1e-7 m over a run (``nominal`` and
+    ``wind`` inputs replayed, see docs/simulation.md).
 ``"solve_ivp"``
     :func:`scipy.integrate.solve_ivp` (DOP853, ``rtol = atol = 1e-10``), the disturbance
     evaluated at every stage; about a millisecond per step, so slower than the MPC step itself.

@@ -68,7 +68,7 @@ def test_terminal_constraints_keep_theta_updates_smaller(runs):
     With the literal Lemma 2, alpha grows by ||H_x delta theta||_P with every update (to ~50
     alpha_bar), so the terminal set soon stops binding and the two runs differ mainly in how far
     the prediction misses theta (V_o); with alpha capped at alpha_bar, terminal constraints also
-    halve the number of updates.
+    cut the number of updates (13 against 23 when last measured; asserted: by a third at least).
     """
     with_tc = runs["wind"].arrays
     without = runs["wind-no-terminal"].arrays
