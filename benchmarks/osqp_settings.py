@@ -5,17 +5,20 @@ Each candidate (a JSON object of OSQP settings, optionally with ``"options"`` fo
 
 * the benchmark's single-agent loop of ``nominal`` (40 steps from the scenario's start toward
   theta(t0), the loop of ``ltv-mpc bench``), and
-* the core-engine loop (:mod:`benchmarks.core_loop`: 200 steps from rest at [4, 2, 5] to 0).
+* the core-engine loop (:mod:`benchmarks.core_loop`: 200 steps from rest at [4, 2, 5] to 0);
 
-It prints the median and p99 step time (the whole ``MPC.solve`` call), the median and total ADMM
-iterations, the closed-loop cost (eq. 5 on the actual trajectory) and the final distance to
-theta. Candidates run in turn, ``--repeats`` times each, interleaved, so the machine's drifts hit
-them alike; compare a candidate's iterations and cost to the default's, and its times only to
-those of the same round.
+and the ``wind`` scenario (Algorithm 1, both agents; theta renegotiated during the gust). It
+prints the median and p99 step time (the whole ``MPC.solve`` call; the agent's step in the
+scenario), the median, maximum and total ADMM iterations of the quadcopter, the closed-loop cost
+(eq. 5 on the actual trajectory) and the final distance to theta (the loops), the theta updates
+and the landing offset (the scenario). ``"options"`` applies to the loops only. Candidates run
+in turn, ``--repeats`` times each, interleaved, so the machine's drifts hit them alike; compare
+a candidate's iterations and cost to the default's, and its times only to those of the same
+round.
 
 Usage::
 
-    python -m benchmarks.osqp_settings '{}' '{"check_termination": 1}' '{"scaling": 1}'
+    python -m benchmarks.osqp_settings '{}' '{"check_termination": 1}' '{"scaling": 0}'
 """
 
 from __future__ import annotations
@@ -71,6 +74,21 @@ def loops() -> list[tuple[str, Any, np.ndarray, np.ndarray, int, Any]]:
             ("core-loop", model, x_core, core_loop.THETA, 200, (Q, R))]
 
 
+def _wind(settings: dict[str, Any]) -> dict[str, Any]:
+    """The ``wind`` scenario with these OSQP settings: the quadcopter's step statistics."""
+    from sim.runner import run_scenario
+    from sim.scenario import load_scenario
+
+    run = run_scenario(load_scenario("wind"), solver="osqp", solver_settings=settings)
+    t = np.asarray(run.arrays["agent0_timing_agent"][1:], dtype=float)
+    it = np.asarray(run.arrays["agent0_iterations"][1:])
+    return {"median_ms": float(np.median(t)), "p99_ms": float(np.percentile(t, 99)),
+            "max_ms": float(t.max()), "iterations_median": float(np.median(it)),
+            "iterations_max": int(it.max()), "iterations_total": int(it.sum()),
+            "theta_updates": run.summary["theta_updates"], "landed": run.summary["landed"],
+            "offset_m": float(run.summary["landing_offset_xy"])}
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run every candidate on both loops and print one line per candidate, loop and round."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -90,6 +108,13 @@ def main(argv: list[str] | None = None) -> int:
                       f"median {r['median_ms']:.3f} ms  p99 {r['p99_ms']:.2f} ms  "
                       f"iterations {r['iterations_median']:.0f} (total {r['iterations_total']})  "
                       f"cost {r['cost']:.3f}  final {r['final_error_m']:.1e} m", flush=True)
+            w = _wind(settings)
+            print(f"round {rnd} {json.dumps(cand):48s} {'wind':10s} "
+                  f"median {w['median_ms']:.3f} ms  p99 {w['p99_ms']:.2f} ms  "
+                  f"max {w['max_ms']:.2f} ms  iterations {w['iterations_median']:.0f} "
+                  f"(max {w['iterations_max']}, total {w['iterations_total']})  "
+                  f"updates {w['theta_updates']}  landed {w['landed']}  "
+                  f"offset {w['offset_m']:.3f} m", flush=True)
     return 0
 
 

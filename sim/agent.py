@@ -25,8 +25,9 @@ plan is the controller's fallback, and the report says when the controller, afte
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -48,7 +49,8 @@ def make_model(kind: str) -> Model:
 
 
 def build_controller(model: Model, *, horizon: float, dt: float, Q: ArrayLike, R: ArrayLike,
-                     terminal: str = "ellipsoid", solver: str = "osqp") -> MPC:
+                     terminal: str = "ellipsoid", solver: str = "osqp",
+                     solver_settings: Mapping[str, Any] | None = None) -> MPC:
     """The agent's MPC with the terminal ingredients of Lemma 1.
 
     The ingredients (``K``, ``P``, ``alpha_bar``) come from
@@ -60,7 +62,7 @@ def build_controller(model: Model, *, horizon: float, dt: float, Q: ArrayLike, R
     ingredients = compute_terminal_ingredients(model, np.diag(np.asarray(Q, dtype=float)),
                                                np.diag(np.asarray(R, dtype=float)))
     return MPC(model, horizon=horizon, dt=dt, Q=Q, R=R, solver=solver, terminal=terminal,
-               ingredients=ingredients)
+               ingredients=ingredients, solver_settings=solver_settings)
 
 
 @dataclass(frozen=True, kw_only=True)

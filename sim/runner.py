@@ -31,7 +31,7 @@ import dataclasses
 import datetime
 import logging
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -121,7 +121,8 @@ def default_out_dir(name: str) -> Path:
 
 def run_scenario(scenario: Scenario, *, solver: str | None = None, terminal: str | None = None,
                  out_dir: str | Path | None = None, progress: bool = False,
-                 on_step: Callable[[StepInfo], None] | None = None) -> RunResult:
+                 on_step: Callable[[StepInfo], None] | None = None,
+                 solver_settings: Mapping[str, Any] | None = None) -> RunResult:
     """Run Algorithm 1 in closed loop.
 
     Parameters
@@ -139,6 +140,8 @@ def run_scenario(scenario: Scenario, *, solver: str | None = None, terminal: str
         tqdm is not installed).
     on_step
         Called with a :class:`StepInfo` after every step.
+    solver_settings
+        Backend settings for every agent's MPC (e.g. OSQP's), overriding its defaults.
 
     Returns
     -------
@@ -161,7 +164,7 @@ def run_scenario(scenario: Scenario, *, solver: str | None = None, terminal: str
     states = [initial_state(m, a) for m, a in zip(models, s.agents, strict=True)]
     theta0 = initial_theta([m.C @ x for m, x in zip(models, states, strict=True)],
                            [a.weight for a in s.agents], theta_set)
-    agents = [_make_agent(s, i, m, a, theta0, theta_set)
+    agents = [_make_agent(s, i, m, a, theta0, theta_set, solver_settings)
               for i, (m, a) in enumerate(zip(models, s.agents, strict=True))]
     loop = _Loop(s, models, agents, states, theta0, Channel(len(agents), s.network))
     out = Path(out_dir) if out_dir is not None else None
@@ -191,9 +194,10 @@ def run_scenario(scenario: Scenario, *, solver: str | None = None, terminal: str
 
 
 def _make_agent(s: Scenario, i: int, model: Model, spec: AgentSpec, theta0: FloatArray,
-                theta_set: ThetaSet) -> Agent:
+                theta_set: ThetaSet, solver_settings: Mapping[str, Any] | None = None) -> Agent:
     mpc = build_controller(model, horizon=s.horizon, dt=s.dt, Q=spec.Q_diagonal,
-                           R=spec.R_diagonal, terminal=s.terminal, solver=s.solver)
+                           R=spec.R_diagonal, terminal=s.terminal, solver=s.solver,
+                           solver_settings=solver_settings)
     if s.faults is not None:
         inject_faults(mpc, replace(s.faults, seed=s.faults.seed + i))
     return Agent(i, mpc, theta0, eta=s.eta, epsilon=s.epsilon, theta_set=theta_set,

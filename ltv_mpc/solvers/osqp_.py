@@ -25,7 +25,7 @@ DEFAULT_SETTINGS: dict[str, Any] = {
     "adaptive_rho": True,
     "adaptive_rho_interval": 10,
     "check_termination": 2,
-    "scaling": 0,
+    "scaling": 1,
     "warm_starting": True,
     "verbose": False,
 }

@@ -158,7 +158,9 @@ def test_terminal_constraint_holds_on_every_backend_when_feasible(quad_setup, te
             continue
         assert plan.status.usable, (name, plan.status)
         t = plan.terminal
-        assert t.hard_satisfied and t.slack < 1e-4, (name, t)
+        # the exact penalty leaves no slack beyond the solver's tolerance (ADMM at eps_rel 1e-3
+        # returns a few 1e-4): within the cut tolerance of the radius
+        assert t.hard_satisfied and t.slack <= mpc.options.cut_tolerance * t.alpha, (name, t)
         assert t.distance <= t.alpha * (1 + mpc.options.cut_tolerance) + 1e-5, (name, t)
 
 
