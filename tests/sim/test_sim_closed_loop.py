@@ -119,3 +119,16 @@ def test_parallel_mode_keeps_the_agents_in_agreement():
     for k in np.unique(a["msg_step"]):
         if k + 1 < len(a["agent0_theta"]):
             np.testing.assert_allclose(a["agent0_theta"][k + 1], a["agent1_theta"][k + 1])
+
+
+def test_solver_settings_reach_every_agent():
+    """``run_scenario(solver_settings=...)`` configures each agent's backend: an iteration cap
+    of 1 leaves the quadcopter's QPs unsolved (fallbacks), a bad name is a clear error."""
+    from ltv_mpc import ConfigError
+
+    short = builtin("nominal").replace(duration=0.3)
+    capped = run_scenario(short, solver_settings={"max_iter": 1})
+    assert capped.summary["fallback_steps"] > 0
+    assert run_scenario(short).summary["fallback_steps"] == 0
+    with pytest.raises(ConfigError, match="solver_settings"):
+        run_scenario(short, solver_settings={"not_an_osqp_setting": 1})
