@@ -48,6 +48,7 @@ from benchmarks.baselines import (
 from ltv_mpc import MPC, available_backends
 from ltv_mpc.errors import ConfigError
 from ltv_mpc.models.base import FloatArray, Model
+from sim.cli import _int_at_least
 
 logger = logging.getLogger(__name__)
 
@@ -598,16 +599,6 @@ def _int_list(text: str) -> tuple[int, ...]:
     return values
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
-    return value
-
-
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=PROG, description="Timing benchmark of the closed loop.")
     p.add_argument("scenario", nargs="?", default="nominal",
@@ -621,7 +612,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="comma-separated horizons N for the scaling (default 10,20,30,50,80)")
     p.add_argument("--duration", type=float, help="override the scenario duration, in s")
     p.add_argument("--no-baselines", action="store_true", help="skip IPOPT and qpmpc")
-    p.add_argument("--repeats", type=_positive_int, default=None,
+    p.add_argument("--repeats", type=_int_at_least(1), default=None,
                    help="runs of each single-agent loop, pooled (default 3, 1 with --quick)")
     return p
 

@@ -297,7 +297,6 @@ class _Memory:
 
     inputs: FloatArray | None = None
     nominal_terminal: FloatArray | None = None
-    z: FloatArray | None = None
     y: FloatArray | None = None
     fallbacks: int = 0
     cut_G: FloatArray | None = None
@@ -563,7 +562,6 @@ class MPC:
             assert result.x is not None
             X_plan, U_plan, X_nom, Y, Y_nom, numbers = read
             self.memory.fallbacks = 0
-            self.memory.z = result.x
             self.memory.y = result.y
         slack = max(numbers.slack, 0.0)
         self.memory.inputs = U_plan

@@ -24,27 +24,26 @@ from numpy.typing import NDArray
 from ltv_mpc.errors import DimensionError
 from ltv_mpc.models.base import FloatArray, Model
 
+#: Classical RK4 tableau: stage ``s`` is evaluated at ``x + C[s] h k_{s-1}`` and weighted by
+#: ``W[s] h / 6`` (``C[0]`` is unused: the first stage is at ``x``).
+_RK4_C = (0.0, 0.5, 0.5, 1.0)
+_RK4_W = (1.0, 2.0, 2.0, 1.0)
+
 
 @njit(cache=False)
 def _rk4_into(rhs: Any, x: Any, u: Any, p: Any, h: float, out: Any, k: Any, xs: Any) -> None:
     """One RK4 step into ``out``; ``k`` (nx,) and ``xs`` (nx,) are scratch."""
     nx = x.shape[0]
-    w = h / 6.0
-    rhs(x, u, p, k)
     for i in range(nx):
-        out[i] = x[i] + w * k[i]
-        xs[i] = x[i] + 0.5 * h * k[i]
-    rhs(xs, u, p, k)
-    for i in range(nx):
-        out[i] += 2.0 * w * k[i]
-        xs[i] = x[i] + 0.5 * h * k[i]
-    rhs(xs, u, p, k)
-    for i in range(nx):
-        out[i] += 2.0 * w * k[i]
-        xs[i] = x[i] + h * k[i]
-    rhs(xs, u, p, k)
-    for i in range(nx):
-        out[i] += w * k[i]
+        out[i] = x[i]
+        xs[i] = x[i]
+    for s in range(4):
+        rhs(xs, u, p, k)
+        w = _RK4_W[s] * h / 6.0
+        c = _RK4_C[s + 1] * h if s < 3 else 0.0
+        for i in range(nx):
+            out[i] += w * k[i]
+            xs[i] = x[i] + c * k[i]
 
 
 @njit(cache=False)
@@ -110,46 +109,34 @@ def _linearize(rhs: Any, jac: Any, X: Any, U: Any, p: Any, h: float,
     xs = np.empty(nx)
     Jx = np.empty((nx, nx))
     Ju = np.empty((nx, nu))
-    da_x = np.empty((nx, nx))
-    da_u = np.empty((nx, nu))
-    db_x = np.empty((nx, nx))
-    db_u = np.empty((nx, nu))
-    zx = np.zeros((nx, nx))
-    zu = np.zeros((nx, nu))
-    w = h / 6.0
+    prev_x = np.empty((nx, nx))
+    prev_u = np.empty((nx, nu))
+    cur_x = np.empty((nx, nx))
+    cur_u = np.empty((nx, nu))
     for k in range(N):
         x = X[k]
         u = U[k]
         for i in range(nx):
+            F[k, i] = x[i]
+            xs[i] = x[i]
             for j in range(nx):
                 Ad[k, i, j] = 0.0
             Ad[k, i, i] = 1.0
             for j in range(nu):
                 Bd[k, i, j] = 0.0
-        # stage 1 at x; stages 2-4 at x + c k_prev, their sensitivities by the chain rule
-        rhs(x, u, p, kv)
-        _stage_sens(jac, x, u, p, 0.0, zx, zu, da_x, da_u, Jx, Ju)
-        _accumulate(k, w, da_x, da_u, Ad, Bd)
-        for i in range(nx):
-            F[k, i] = x[i] + w * kv[i]
-            xs[i] = x[i] + 0.5 * h * kv[i]
-        rhs(xs, u, p, kv)
-        _stage_sens(jac, xs, u, p, 0.5 * h, da_x, da_u, db_x, db_u, Jx, Ju)
-        _accumulate(k, 2.0 * w, db_x, db_u, Ad, Bd)
-        for i in range(nx):
-            F[k, i] += 2.0 * w * kv[i]
-            xs[i] = x[i] + 0.5 * h * kv[i]
-        rhs(xs, u, p, kv)
-        _stage_sens(jac, xs, u, p, 0.5 * h, db_x, db_u, da_x, da_u, Jx, Ju)
-        _accumulate(k, 2.0 * w, da_x, da_u, Ad, Bd)
-        for i in range(nx):
-            F[k, i] += 2.0 * w * kv[i]
-            xs[i] = x[i] + h * kv[i]
-        rhs(xs, u, p, kv)
-        _stage_sens(jac, xs, u, p, h, da_x, da_u, db_x, db_u, Jx, Ju)
-        _accumulate(k, w, db_x, db_u, Ad, Bd)
-        for i in range(nx):
-            F[k, i] += w * kv[i]
+        # stage s at xs = x + C[s] h k_{s-1}; its sensitivity by the chain rule through the
+        # previous stage's (unused for the first stage, c = 0)
+        for s in range(4):
+            rhs(xs, u, p, kv)
+            _stage_sens(jac, xs, u, p, _RK4_C[s] * h, prev_x, prev_u, cur_x, cur_u, Jx, Ju)
+            w = _RK4_W[s] * h / 6.0
+            _accumulate(k, w, cur_x, cur_u, Ad, Bd)
+            c = _RK4_C[s + 1] * h if s < 3 else 0.0
+            for i in range(nx):
+                F[k, i] += w * kv[i]
+                xs[i] = x[i] + c * kv[i]
+            prev_x, cur_x = cur_x, prev_x
+            prev_u, cur_u = cur_u, prev_u
 
 
 _KERNELS: dict[type[Model], tuple[Callable[..., None], Callable[..., None]]] = {}

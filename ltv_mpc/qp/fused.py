@@ -351,22 +351,18 @@ class StepWriter:
         also adds the tangent cut at the reference's terminal state to the remembered normals
         ``G`` and writes the cut rows (:func:`add_cut_and_write`); returns whether it added one.
         """
-        rows_init, rows_dyn, rows_ubox, x_cols, u_cols = self._rows
-        pos_Ad, ai, aj, pos_Bd, bi, bj = self._ints
         lay = self.layout
+        args = (x0, U_ref, self.X_ref, self.Ad, self.Bd, self.F, lay.A.data, *self._ints, q, lo,
+                hi, self.z, *self._rows, lay.s_col, self.Q, self.R, self.Pt, self.dt, x_bar,
+                u_bar, float(proximal), float(slack_linear), self.u_lower, self.u_upper, trust)
         if cuts is None:
-            _write(x0, U_ref, self.X_ref, self.Ad, self.Bd, self.F, lay.A.data, pos_Ad, ai, aj,
-                   pos_Bd, bi, bj, q, lo, hi, self.z, rows_init, rows_dyn, rows_ubox, x_cols,
-                   u_cols, lay.s_col, self.Q, self.R, self.Pt, self.dt, x_bar, u_bar,
-                   float(proximal), float(slack_linear), self.u_lower, self.u_upper, trust)
+            write: Any = _write
+            write(*args)
             return False
         G, count, alpha = cuts
-        return bool(_write_and_cut(
-            x0, U_ref, self.X_ref, self.Ad, self.Bd, self.F, lay.A.data, pos_Ad, ai, aj, pos_Bd,
-            bi, bj, q, lo, hi, self.z, rows_init, rows_dyn, rows_ubox, x_cols, u_cols, lay.s_col,
-            self.Q, self.R, self.Pt, self.dt, x_bar, u_bar, float(proximal),
-            float(slack_linear), self.u_lower, self.u_upper, trust, lay.pos_cut, lay.rows_term,
-            G, int(count), float(alpha)))
+        write_and_cut: Any = _write_and_cut
+        return bool(write_and_cut(*args, lay.pos_cut, lay.rows_term, G, int(count),
+                                  float(alpha)))
 
     def read_plan(self, z: FloatArray, U_ref: FloatArray, x0: FloatArray, x_bar: FloatArray,
                   u_bar: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray,
