@@ -334,46 +334,61 @@ def _reached(setup: SingleAgentSetup, y: FloatArray, s: Any) -> bool:
     return bool(np.all(d[:2] <= 0.5 * s.platform_size) and d[2] <= s.landing_tolerance)
 
 
-def _repeat(ctrl: Any, setup: SingleAgentSetup, cfg: BenchConfig,
-            phases: bool) -> tuple[list[Any], list[dict[str, list[float]]] | None]:
-    """``cfg.repeats`` closed loops of one controller, each from a reset (a cold start)."""
-    runs, recorded = [], []
+def _interleaved(controllers: dict[str, Any], setup: SingleAgentSetup, cfg: BenchConfig,
+                 ) -> dict[str, tuple[list[Any], list[dict[str, list[float]]] | None]]:
+    """``cfg.repeats`` closed loops of every controller, each from a reset (a cold start).
+
+    The repeats are interleaved (round r runs every controller once before round r + 1), so
+    that a slow or fast spell of the machine falls on all of them alike and the speed-up ratios
+    of one run compare the same conditions. Each loop is deterministic (``reset()`` restores
+    the solver's workspace too), so the repeats differ by the machine's noise only.
+    """
+    runs: dict[str, list[Any]] = {name: [] for name in controllers}
+    recorded: dict[str, list[dict[str, list[float]]]] = {name: [] for name in controllers}
     for _ in range(max(cfg.repeats, 1)):
-        runs.append(closed_loop(ctrl, setup.model, setup.x0, setup.theta,
-                                steps=cfg.single_steps, dt=cfg.scenario.dt))
-        if phases:
-            recorded.append({p: list(v) for p, v in ctrl.phases.items()})
-    return runs, (recorded if phases else None)
+        for name, ctrl in controllers.items():
+            runs[name].append(closed_loop(ctrl, setup.model, setup.x0, setup.theta,
+                                          steps=cfg.single_steps, dt=cfg.scenario.dt))
+            if isinstance(ctrl, MPCLoopController):
+                recorded[name].append({p: list(v) for p, v in ctrl.phases.items()})
+    return {name: (runs[name], recorded[name] or None) for name in controllers}
 
 
-def single_agent_records(cfg: BenchConfig, setup: SingleAgentSetup) -> list[dict[str, Any]]:
-    """Every backend in the single-agent loop of one vehicle."""
-    s = cfg.scenario
-    N = round(s.horizon / s.dt)
-    out = []
-    for backend in cfg.backends:
-        ctrl = MPCLoopController(_mpc(s, setup, backend, N))
-        runs, phases = _repeat(ctrl, setup, cfg, phases=True)
-        out.append(_loop_record(setup, backend, runs, cfg, phases))
-    return out
-
-
-def baseline_records(cfg: BenchConfig, setup: SingleAgentSetup) -> list[dict[str, Any]]:
-    """IPOPT NMPC and qpmpc + DAQP in the single-agent loop of one vehicle."""
+def baseline_controllers(cfg: BenchConfig, setup: SingleAgentSetup,
+                         ) -> dict[str, BaselineController]:
+    """IPOPT NMPC and qpmpc + DAQP for one vehicle, with the MPC's terminal ingredients."""
     s = cfg.scenario
     ref = _mpc(s, setup, "osqp", round(s.horizon / s.dt))
     common = {"horizon": s.horizon, "dt": s.dt, "Q": setup.spec.Q_diagonal,
               "R": setup.spec.R_diagonal, "P": ref.P_terminal}
-    controllers: dict[str, BaselineController] = {
+    return {
         "ipopt_nmpc": IpoptNMPC(setup.model, alpha=ref.alpha_bar,
                                 terminal=s.terminal != "none", **common),
         "qpmpc_daqp": QpmpcLTV(setup.model, solver="daqp", **common),
     }
-    out = []
-    for name, ctrl in controllers.items():
-        runs, _ = _repeat(ctrl, setup, cfg, phases=False)
-        out.append(_loop_record(setup, name, runs, cfg, None))
-    return out
+
+
+def single_agent_records(cfg: BenchConfig, setup: SingleAgentSetup, *,
+                         baselines: bool = False,
+                         ) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """Every backend (and, with ``baselines``, IPOPT and qpmpc) in the single-agent loop.
+
+    Returns the backends' records and the baselines' records.
+    """
+    s = cfg.scenario
+    N = round(s.horizon / s.dt)
+    controllers: dict[str, Any] = {b: MPCLoopController(_mpc(s, setup, b, N))
+                                   for b in cfg.backends}
+    names = list(controllers)
+    if baselines:
+        controllers.update(baseline_controllers(cfg, setup))
+    loops = _interleaved(controllers, setup, cfg)
+    records: list[dict[str, Any]] = []
+    base: list[dict[str, Any]] = []
+    for name, (runs, phases) in loops.items():
+        (records if name in names else base).append(_loop_record(setup, name, runs, cfg,
+                                                                  phases))
+    return records, base
 
 
 def scaling_rows(cfg: BenchConfig, setup: SingleAgentSetup) -> list[dict[str, Any]]:
@@ -434,8 +449,6 @@ def run_bench(cfg: BenchConfig, *, log: Any = print) -> dict[str, Any]:
         records += scenario_records(cfg, backend)
         log(f"scenario loop {backend:>15}: {time.perf_counter() - t0:.1f} s")
     setups = single_agent_setups(s)
-    for setup in setups:
-        records += single_agent_records(cfg, setup)
     baselines: list[dict[str, Any]] = []
     note = None
     ok, reason = baseline_available()
@@ -443,12 +456,14 @@ def run_bench(cfg: BenchConfig, *, log: Any = print) -> dict[str, Any]:
         note = "baselines skipped (--no-baselines)"
     elif not ok:
         note = f"baselines skipped: {reason}"
-    else:
-        for setup in setups:
-            if setup.kind == "boat" and not cfg.boat_baseline:
-                continue
-            baselines += baseline_records(cfg, setup)
-        log("baselines done")
+    for setup in setups:
+        with_baselines = note is None and (setup.kind != "boat" or cfg.boat_baseline)
+        t0 = time.perf_counter()
+        mine, theirs = single_agent_records(cfg, setup, baselines=with_baselines)
+        records += mine
+        baselines += theirs
+        log(f"single-agent loops {setup.kind:>10}: {time.perf_counter() - t0:.1f} s"
+            + (" (baselines interleaved)" if with_baselines else ""))
     if note is not None:
         log(note)
     compare(records, baselines)

@@ -5,7 +5,9 @@ the quadcopter from rest at [4, 2, 5] and the boat from [-3, -1.5], both to thet
 for ``--steps`` samples (default 200, the 20 s of the test), per backend, the two vehicles in
 lockstep (one step of each in turn, so that their ratio is measured under the same machine
 state). It prints median and p99 of the per-step time split into linearize / assemble / solve
-(``step`` is their sum), over the whole loop and over the approach alone (until the output is
+(``step`` is their sum; ``in_solver`` is the part of ``solve`` the solver's own timer counts,
+OSQP's ``run_time``: its data update with the KKT refactorization, and the solve), over the
+whole loop and over the approach alone (until the output is
 within 0.1 m of theta; after that the vehicle holds its position and most steps take one or two
 ADMM iterations). The ``osqp_fresh`` backend sets OSQP up afresh at every step: the naive path,
 the in-run reference. The first (cold-start) step is excluded from the statistics and reported
@@ -36,7 +38,7 @@ WEIGHTS = {"quadcopter": ([30, 30, 6, 1, 1, 1, 1, 1, 1], [1, 1, 1, 1]),
 STARTS = {"quadcopter": [4.0, 2.0, 5.0], "boat": [-3.0, -1.5]}
 THETA = np.zeros(3)
 REACHED_M = 0.1
-PHASES = ("linearize", "assemble", "solve", "step")
+PHASES = ("linearize", "assemble", "solve", "step", "in_solver")
 
 
 def _stats(arr: np.ndarray) -> dict[str, dict[str, float]]:
@@ -52,8 +54,9 @@ def _lockstep(models: list[Any], backend: str, steps: int,
     """The closed loops of several agents advanced in turn, step by step, so that every agent
     sees the same state of the machine (the ratios between them are then not hit by its drifts).
 
-    Per agent: rows (linearize, assemble, solve, step, iterations, fallback) per step, the step at
-    which the output is within 0.1 m of theta (``None`` if never), and the final error.
+    Per agent: rows (linearize, assemble, solve, step, in_solver, iterations, fallback) per
+    step, the step at which the output is within 0.1 m of theta (``None`` if never), and the
+    final error.
     """
     mpcs, xs, targets = [], [], []
     for model in models:
@@ -71,8 +74,8 @@ def _lockstep(models: list[Any], backend: str, steps: int,
             plan = mpc.solve(xs[i], THETA)
             t = plan.timing
             rows[i].append((t["linearize"], t["assemble"], t["solve"],
-                            t["linearize"] + t["assemble"] + t["solve"], plan.iterations,
-                            plan.fallback))
+                            t["linearize"] + t["assemble"] + t["solve"], t["in_solver"],
+                            plan.iterations, plan.fallback))
             xs[i] = rollout(model, xs[i], np.tile(plan.first_input, (10, 1)), 0.01)[-1]
             if reached[i] is None and np.linalg.norm(model.C @ xs[i] - targets[i]) <= REACHED_M:
                 reached[i] = k + 1
@@ -89,15 +92,15 @@ def _record(model: Any, backend: str, steps: int,
     k_end = (reached if reached is not None else steps)
     pooled = np.concatenate([a[1:] for a in arrays])
     approach = np.concatenate([a[1:k_end] for a in arrays])
-    same = all(np.array_equal(a[:, 4], arrays[0][:, 4]) for a in arrays)
+    same = all(np.array_equal(a[:, 5], arrays[0][:, 5]) for a in arrays)
     record: dict[str, Any] = {
         "agent": model.kind, "backend": backend, "steps": steps, "repeats": len(runs),
         "cold_start_ms": float(np.median([a[0, 3] for a in arrays])), **_stats(pooled),
         "approach": {"steps": k_end - 1, **_stats(approach)},
         "deterministic": bool(same),
         "reached_s": None if reached is None else round(0.1 * reached, 1),
-        "iterations_median": float(np.median(arrays[0][1:, 4])),
-        "fallbacks": int(sum(a[:, 5].sum() for a in arrays)),
+        "iterations_median": float(np.median(arrays[0][1:, 5])),
+        "fallbacks": int(sum(a[:, 6].sum() for a in arrays)),
         "final_error_m": runs[0][2]}
     if same and len(runs) > 1:
         least = np.min(np.stack([a[1:] for a in arrays]), axis=0)
@@ -139,7 +142,8 @@ def main(argv: list[str] | None = None) -> int:
         nan = float("nan")
         print(f"{r['agent']:10s} {r['backend']:14s} step {r['step']['median']:7.3f} ms "
               f"(p99 {r['step']['p99']:7.3f})  lin {r['linearize']['median']:.3f}  "
-              f"asm {r['assemble']['median']:.3f}  solve {r['solve']['median']:.3f}  "
+              f"asm {r['assemble']['median']:.3f}  solve {r['solve']['median']:.3f} "
+              f"(in solver {r['in_solver']['median']:.3f})  "
               f"iters {r['iterations_median']:.0f}  fallbacks {r['fallbacks']}  "
               f"error {r['final_error_m']:.1e} m  | approach ({a['steps']} steps, reached "
               f"{r['reached_s']} s): step {a['step']['median']:7.3f} ms "
@@ -147,11 +151,12 @@ def main(argv: list[str] | None = None) -> int:
               f"{mn.get('median', nan):7.3f} ms (p99 {mn.get('p99', nan):.3f})", flush=True)
     by = {(r["agent"], r["backend"]): r for r in records}
     for title, key in (("pooled repeats", None), ("per-step minimum of repeats", "min_of_repeats")):
-        def med(agent: str, backend: str, approach: bool, key: str | None = key) -> float:
+        def med(agent: str, backend: str, approach: bool, key: str | None = key,
+                phase: str = "step") -> float:
             r = by[agent, backend] if key is None else by[agent, backend].get(key)
             if r is None:
                 return float("nan")
-            return float((r["approach"] if approach else r)["step"]["median"])
+            return float((r["approach"] if approach else r)[phase]["median"])
 
         if ("quadcopter", "osqp") in by and ("quadcopter", "osqp_fresh") in by:
             loop = med("quadcopter", "osqp_fresh", False) / med("quadcopter", "osqp", False)
@@ -163,6 +168,10 @@ def main(argv: list[str] | None = None) -> int:
             appr = med("boat", "osqp", True) / med("quadcopter", "osqp", True)
             print(f"[{title}] boat step / quadcopter step (osqp): {loop:.2f} over the loop, "
                   f"{appr:.2f} over the approach")
+            inside = (med("boat", "osqp", False, phase="in_solver")
+                      / med("quadcopter", "osqp", False, phase="in_solver"))
+            print(f"[{title}] boat / quadcopter time inside OSQP (its own timer: update, "
+                  f"refactorization and solve): {inside:.2f} over the loop")
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:
             json.dump(records, fh, indent=1)

@@ -40,7 +40,15 @@ from ltv_mpc.discretize import rollout
 from ltv_mpc.errors import ConfigError, DimensionError, bad_value, check_fields
 from ltv_mpc.models.base import FloatArray, Model
 from ltv_mpc.qp.assemble import QPProblem, TerminalCone
-from ltv_mpc.qp.fused import PlanNumbers, StepWriter, tangent_cut_into, write_cut_rows
+from ltv_mpc.qp.fused import (
+    PlanNumbers,
+    StepWriter,
+    all_finite,
+    shift_inputs_into,
+    tangent_cut_into,
+    terminal_check,
+    write_cut_rows,
+)
 from ltv_mpc.qp.layout import build_layout
 from ltv_mpc.solvers.base import Backend, SolveResult, SolveStatus, backend_info, make_backend
 
@@ -115,7 +123,9 @@ class Plan:
     timing
         Milliseconds: ``linearize`` (reference rollout and RK4 sensitivities), ``assemble``
         (writing the QP's values in place), ``solve`` (the backend's update, which for OSQP
-        re-scales and refactors its KKT matrix, plus the solves), ``predict`` (nonlinear rollout
+        re-scales and refactors its KKT matrix, plus the solves), ``in_solver`` (the part of
+        ``solve`` the solver's own timer counts, NaN if it has none: the rest is the interface's
+        and the cutting planes' Python), ``predict`` (nonlinear rollout
         of the plan), ``cold_start`` (the conic cold-start SQP that seeds a cutting-plane backend,
         0 otherwise) and ``total`` (the whole call).
     prediction_gap
@@ -424,6 +434,13 @@ class MPC:
         self._H_x, self._H_u = m.H_x, m.H_u
         self._writer = StepWriter(m, self.layout, self.dt, self.Q, self.R, self.P_terminal)
         self._no_cuts = np.zeros((max(self.layout.n_term, 1), m.nx))
+        # scratch of the real-time step, reused (nothing that outlives a step points into it)
+        self._U_shift = np.empty((self.N, m.nu))
+        self._y_shifted = np.empty(self.layout.m)
+        self._d_terminal = np.empty(m.nx)
+        self._x_N_cols = np.ascontiguousarray(self.layout.x_cols[-1], dtype=np.int64)
+        self._K_c = np.ascontiguousarray(self.K, dtype=float)
+        self._P_c = np.ascontiguousarray(self.P_terminal, dtype=float)
         x_bar, u_bar = m.steady_state(np.zeros(3))
         U0 = np.tile(u_bar, (self.N, 1))
         self._writer.linearize(x_bar, U0)
@@ -434,12 +451,21 @@ class MPC:
         if rows == "cone":
             prob.terminal_cone = TerminalCone(L=np.linalg.cholesky(self.P_terminal),
                                               x_bar=x_bar, alpha=self.alpha_bar)
+        # the values the workspace is set up with, for reset() (a conic solver equilibrates
+        # its data at set-up: the same values give the same iterates as a new controller)
+        self._pristine = (prob.q.copy(), prob.l.copy(), prob.u.copy(),
+                          self.layout.P.data.copy(), self.layout.A.data.copy(),
+                          None if prob.terminal_cone is None else prob.terminal_cone.x_bar.copy(),
+                          None if prob.terminal_cone is None else prob.terminal_cone.alpha)
         backend.setup(prob)
         self.backend = backend
         self._current_prox = opts.cold_start_proximal
         # compile (or load) every kernel of the real-time step now, not in the first steps
         self._writer.read_plan(self._writer.z, U0, x_bar, x_bar, u_bar)
         tangent_cut_into(np.ones(m.nx), self.P_terminal, np.empty(m.nx))
+        terminal_check(self._writer.z, self._x_N_cols, x_bar, self._P_c, self._d_terminal)
+        shift_inputs_into(U0, x_bar, x_bar, u_bar, self._K_c, self._u_lower, self._u_upper,
+                          self._U_shift)
         if rows == "cuts":
             self._write_cuts(x_bar, self.alpha_bar)
 
@@ -450,8 +476,24 @@ class MPC:
 
     # -- public API ------------------------------------------------------------------------------
     def reset(self) -> None:
-        """Forget the previous plan, the duals and the cuts (the next solve cold-starts)."""
+        """Forget the previous plan, the duals and the cuts (the next solve cold-starts).
+
+        The solver's workspace is set up again too: OSQP adapts its step size ``rho`` from
+        solve to solve, and a workspace that kept it would make the next run differ from a new
+        controller's. After ``reset()`` the controller gives the same plans as a new one.
+        """
         self.memory = _Memory()
+        prob = self.problem
+        q, lo, hi, P_x, A_x, cone_x_bar, cone_alpha = self._pristine
+        prob.q[:], prob.l[:], prob.u[:] = q, lo, hi
+        self.layout.P.data[:], self.layout.A.data[:] = P_x, A_x
+        if prob.terminal_cone is not None:
+            assert cone_x_bar is not None and cone_alpha is not None
+            prob.terminal_cone.x_bar, prob.terminal_cone.alpha = cone_x_bar.copy(), cone_alpha
+        self.backend.setup(prob)
+        self._current_prox = self.options.cold_start_proximal
+        if self._delegate is not None:
+            self._delegate.reset()
 
     def solve(self, x0: ArrayLike, theta: ArrayLike, *, alpha: float | None = None) -> Plan:
         """Solve the OCP at the measured state ``x0`` for the rendezvous point ``theta``.
@@ -491,9 +533,10 @@ class MPC:
                 self.memory.inputs = seeded.inputs
                 self.memory.nominal_terminal = seeded.nominal_states[-1]
                 cold = False
-        U_ref = self._shifted_inputs(x_bar, u_bar) if seeded is None else seeded.inputs
-        timing = {"linearize": 0.0, "assemble": 0.0, "solve": 0.0, "predict": 0.0,
-                  "cold_start": cold_start_ms}
+        U_ref = (self._shifted_inputs(x_bar, u_bar, out=self._U_shift) if seeded is None
+                 else seeded.inputs)
+        timing = {"linearize": 0.0, "assemble": 0.0, "solve": 0.0, "in_solver": 0.0,
+                  "predict": 0.0, "cold_start": cold_start_ms}
         iterations = qp_solves = resolves = 0
         max_sqp = self.options.cold_start_iterations if cold else self.options.sqp_iterations
         proximal = self.options.cold_start_proximal if cold else self.options.proximal
@@ -514,12 +557,13 @@ class MPC:
             self._warm_start()
             max_resolves = (self.options.cold_start_cut_resolves if cold
                             else self.options.max_cut_resolves)
-            result, n_iter, n_solves, n_resolves = self._solve_with_cuts(x_bar, alpha_k,
-                                                                         max_resolves)
+            result, n_iter, n_solves, n_resolves, solver_ms = self._solve_with_cuts(
+                x_bar, alpha_k, max_resolves)
             t3 = time.perf_counter()
             timing["linearize"] += 1e3 * (t1 - t0)
             timing["assemble"] += 1e3 * (t2 - t1)
             timing["solve"] += 1e3 * (t3 - t2)
+            timing["in_solver"] += solver_ms
             iterations += n_iter
             qp_solves += n_solves
             resolves += n_resolves
@@ -619,16 +663,20 @@ class MPC:
                                  options=replace(self.options, cold_start_solver=choice))
         return self._delegate
 
-    def _shifted_inputs(self, x_bar: FloatArray, u_bar: FloatArray) -> FloatArray:
-        """Previous inputs shifted by one step, the terminal feedback appended, clipped to U."""
+    def _shifted_inputs(self, x_bar: FloatArray, u_bar: FloatArray,
+                        out: FloatArray | None = None) -> FloatArray:
+        """Previous inputs shifted by one step, the terminal feedback appended, clipped to U.
+
+        Into ``out`` (N, nu) if given (the real-time step's scratch), else a new array.
+        """
         mem = self.memory
         if mem.inputs is None:
             return np.tile(u_bar, (self.N, 1))
-        U = np.empty_like(mem.inputs)
-        U[:-1] = mem.inputs[1:]
         assert mem.nominal_terminal is not None
-        U[-1] = u_bar + self.K @ (mem.nominal_terminal - x_bar)
-        return np.clip(U, self._u_lower, self._u_upper)
+        U = np.empty((self.N, self.model.nu)) if out is None else out
+        shift_inputs_into(mem.inputs, mem.nominal_terminal, x_bar, u_bar, self._K_c,
+                          self._u_lower, self._u_upper, U)
+        return U
 
     def _fallback_inputs(self, x_bar: FloatArray, u_bar: FloatArray) -> FloatArray:
         """The candidate of the feasibility proof: shifted plan plus terminal feedback."""
@@ -690,22 +738,25 @@ class MPC:
         self.problem.A_changed = True
 
     def _solve_with_cuts(self, x_bar: FloatArray, alpha: float, max_resolves: int,
-                         ) -> tuple[SolveResult, int, int, int]:
+                         ) -> tuple[SolveResult, int, int, int, float]:
+        """Solve, adding tangent cuts while the plan leaves the ellipsoid; the last result,
+        iterations, QP solves, re-solves and the solver's own time (ms) summed over the solves.
+        """
         result = self.backend.solve()
         iterations = max(result.iterations, 0)
+        solver_ms = result.solver_ms
         solves = 1
         resolves = 0
         if self.layout.terminal_rows != "cuts":
-            return result, iterations, solves, resolves
+            return result, iterations, solves, resolves, solver_ms
         tol = self.options.cut_tolerance
-        P = self.P_terminal
-        last = self.layout.x_cols[-1]
+        d = self._d_terminal
         while result.status.usable and resolves < max_resolves:
             assert result.x is not None
-            d = result.x[last] - x_bar
-            slack = max(float(result.x[-1]), 0.0)
+            dist2, slack = terminal_check(result.x, self._x_N_cols, x_bar, self._P_c, d)
+            slack = max(slack, 0.0)
             # the constraint is ||d||_P <= alpha + s: accept a relative miss of its radius
-            if float(d @ P @ d) <= ((alpha + slack) * (1.0 + tol)) ** 2:
+            if dist2 <= ((alpha + slack) * (1.0 + tol)) ** 2:
                 break
             if not self._add_cut(d):
                 break
@@ -714,15 +765,18 @@ class MPC:
             self.backend.warm_start(result.x, self._fresh_duals(result.y))
             result = self.backend.solve()
             iterations += max(result.iterations, 0)
+            solver_ms += result.solver_ms
             solves += 1
             resolves += 1
-        return result, iterations, solves, resolves
+        return result, iterations, solves, resolves, solver_ms
 
     def _warm_start(self) -> None:
         """Primal: the reference (slack 0) from the writer; duals: the previous ones, shifted."""
         if not self.backend.warm_startable:
             return
-        y = None if self.memory.y is None else self.memory.y[self.layout.y_shift]
+        y_prev = self.memory.y
+        y = None if y_prev is None else np.take(y_prev, self.layout.y_shift,
+                                                out=self._y_shifted)
         # consume the fresh slots also without duals: left over, they would zero valid duals
         self.backend.warm_start(self._writer.z, self._fresh_duals(y))
 
@@ -774,7 +828,7 @@ def _vector(name: str, value: ArrayLike, size: int) -> FloatArray:
     arr = np.asarray(value, dtype=float)
     if arr.shape != (size,):
         raise DimensionError(f"{name}: got shape {arr.shape}, expected ({size},)")
-    if not np.all(np.isfinite(arr)):
+    if not all_finite(arr):
         raise bad_value(name, arr.tolist(), "finite values")
     return arr
 

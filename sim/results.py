@@ -32,7 +32,8 @@ from ltv_mpc.models.base import FloatArray
 from sim.agent import AgentReport
 from sim.channel import Message
 
-TIMING_KEYS = ("linearize", "assemble", "solve", "predict", "total", "trigger", "agent")
+TIMING_KEYS = ("linearize", "assemble", "solve", "in_solver", "predict", "total", "trigger",
+               "agent")
 
 
 def _jsonable(value: Any) -> Any:

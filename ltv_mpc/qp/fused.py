@@ -234,6 +234,61 @@ def _write_and_cut(x0: Any, U_ref: Any, X_ref: Any, Ad: Any, Bd: Any, F: Any, A_
                              X_ref[X_ref.shape[0] - 1], x_bar, Pt, alpha)
 
 
+@njit(cache=True)
+def all_finite(x: Any) -> bool:
+    """Whether every entry of the 1-D array ``x`` is finite (``np.all(np.isfinite(x))``)."""
+    for i in range(x.shape[0]):  # noqa: SIM110 - an explicit loop compiles to a tight scan
+        if not np.isfinite(x[i]):
+            return False
+    return True
+
+
+@njit(cache=True)
+def clip_bounds_into(lo: Any, hi: Any, big: float, lo_out: Any, hi_out: Any) -> None:
+    """``lo_out = max(lo, -big)``, ``hi_out = min(hi, big)`` (a solver's finite infinity)."""
+    for i in range(lo.shape[0]):
+        lo_out[i] = lo[i] if lo[i] > -big else -big
+        hi_out[i] = hi[i] if hi[i] < big else big
+
+
+@njit(cache=True)
+def shift_inputs_into(prev: Any, x_N: Any, x_bar: Any, u_bar: Any, K: Any, u_lower: Any,
+                      u_upper: Any, out: Any) -> None:
+    """The shifted plan of the feasibility proof, clipped to U, into ``out`` (N, nu).
+
+    ``out[k] = prev[k + 1]`` for ``k < N - 1`` and ``out[N - 1] = u_bar + K (x_N - x_bar)``,
+    each entry clipped to ``[u_lower, u_upper]`` (``np.clip``).
+    """
+    N, nu = out.shape
+    nx = x_N.shape[0]
+    for k in range(N - 1):
+        for j in range(nu):
+            out[k, j] = min(max(prev[k + 1, j], u_lower[j]), u_upper[j])
+    for j in range(nu):
+        v = u_bar[j]
+        for i in range(nx):
+            v += K[j, i] * (x_N[i] - x_bar[i])
+        out[N - 1, j] = min(max(v, u_lower[j]), u_upper[j])
+
+
+@njit(cache=True)
+def terminal_check(z: Any, last_cols: Any, x_bar: Any, P: Any, d: Any) -> tuple[float, float]:
+    """``d = x_N - x_bar`` (written), and ``(d^T P d, slack)`` of the QP solution ``z``.
+
+    ``last_cols`` are the columns of ``x_N`` in ``z``; the slack is the last entry of ``z``.
+    """
+    nx = d.shape[0]
+    for i in range(nx):
+        d[i] = z[last_cols[i]] - x_bar[i]
+    acc = 0.0
+    for i in range(nx):
+        row = 0.0
+        for j in range(nx):
+            row += P[i, j] * d[j]
+        acc += d[i] * row
+    return acc, z[z.shape[0] - 1]
+
+
 _FUSED: dict[type[Model], tuple[Callable[..., None], Callable[..., None]]] = {}
 
 

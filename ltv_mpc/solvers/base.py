@@ -17,11 +17,10 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-import numpy as np
-
 from ltv_mpc.errors import SolverNotFound
 from ltv_mpc.models.base import FloatArray
 from ltv_mpc.qp.assemble import QPProblem
+from ltv_mpc.qp.fused import all_finite
 
 
 class SolveStatus(enum.Enum):
@@ -60,6 +59,11 @@ class SolveResult:
         Wall time of the solve call, in milliseconds.
     raw_status
         The backend's own status text.
+    solver_ms
+        The solver's own timer, in milliseconds: OSQP's ``run_time`` (the data update since the
+        previous solve, refactorization included, plus the solve), Clarabel's ``solve_time``;
+        NaN when the backend does not report one. ``solve_ms - solver_ms`` is the interface's
+        overhead.
     """
 
     status: SolveStatus
@@ -68,11 +72,12 @@ class SolveResult:
     iterations: int
     solve_ms: float
     raw_status: str
+    solver_ms: float = float("nan")
 
 
 def checked(status: SolveStatus, x: FloatArray | None) -> SolveStatus:
     """Downgrade a usable status to ``NON_FINITE`` when the solution has NaN or inf."""
-    if status.usable and (x is None or not np.all(np.isfinite(x))):
+    if status.usable and (x is None or not all_finite(x)):
         return SolveStatus.NON_FINITE
     return status
 

@@ -12,6 +12,7 @@ import osqp
 from ltv_mpc.errors import ConfigError
 from ltv_mpc.models.base import FloatArray
 from ltv_mpc.qp.assemble import QPProblem
+from ltv_mpc.qp.fused import clip_bounds_into
 from ltv_mpc.solvers.base import BackendInfo, SolveResult, SolveStatus, checked, register
 
 #: Settings tuned on the closed loop of the paper's nominal case (see README, "OSQP settings").
@@ -101,8 +102,7 @@ class OsqpBackend:
         assert self._solver is not None, "setup() must be called before update()"
         if self._ext is not None:
             # the same calls as osqp.OSQP.update, without its per-call copies and bookkeeping
-            np.maximum(problem.l, -OSQP_INFTY, out=self._l)
-            np.minimum(problem.u, OSQP_INFTY, out=self._u)
+            clip_bounds_into(problem.l, problem.u, OSQP_INFTY, self._l, self._u)
             self._ext.update_data_vec(q=problem.q, l=self._l, u=self._u)
             if problem.P_changed or problem.A_changed:
                 self._ext.update_data_mat(
@@ -139,9 +139,11 @@ class OsqpBackend:
                 solution = self._ext.solution
                 # each access returns a new array that owns its data: no copy needed
                 raw, iters, x, y = str(info.status), int(info.iter), solution.x, solution.y
+                run_ms = 1e3 * float(info.run_time)
             else:
                 res = self._solver.solve(raise_error=False)
                 raw, iters = str(res.info.status), int(res.info.iter)
+                run_ms = 1e3 * float(res.info.run_time)
                 x = None if res.x is None else np.array(res.x)
                 y = None if res.y is None else np.array(res.y)
         except Exception as exc:  # noqa: BLE001 - any solver fault becomes a status
@@ -151,7 +153,7 @@ class OsqpBackend:
         elapsed = 1e3 * (time.perf_counter() - start)
         status = _STATUS.get(raw.lower(), SolveStatus.FAILED)
         return SolveResult(status=checked(status, x), x=x, y=y, iterations=iters,
-                           solve_ms=elapsed, raw_status=raw)
+                           solve_ms=elapsed, raw_status=raw, solver_ms=run_ms)
 
 
 def _extension_solver(solver: osqp.OSQP) -> Any:

@@ -197,3 +197,33 @@ def test_out_of_reach_steps_on_osqp_or_on_the_conic_delegate(quad_setup, delegat
 def test_option_flags_must_be_booleans():
     with pytest.raises(ConfigError, match="delegate_out_of_reach"):
         MPCOptions(delegate_out_of_reach="yes")
+
+
+@pytest.mark.parametrize("solver", ["osqp", "clarabel"])
+def test_reset_gives_the_plans_of_a_new_controller(quad_setup, solver):
+    """``reset()`` forgets everything, the solver's adapted state included.
+
+    OSQP adapts its step size ``rho`` from solve to solve and Clarabel equilibrates its data at
+    set-up; a controller that kept either after ``reset()`` would plan differently from a new
+    one. Ten closed-loop steps from 5 m up (out of reach, then cuts) after a first run and a
+    reset must give bit for bit the plans of a new controller.
+    """
+    model, Q, R, extra = quad_setup
+
+    def run(mpc):
+        x = np.zeros(9)
+        x[:3] = [4.0, 2.0, 5.0]
+        plans = []
+        for _ in range(10):
+            plans.append(mpc.solve(x, np.zeros(3)))
+            x = rollout(model, x, plans[-1].inputs[:1], 0.1)[1]
+        return plans
+
+    used = MPC(model, horizon=3.0, dt=0.1, Q=Q, R=R, solver=solver, **extra)
+    run(used)
+    used.reset()
+    again = run(used)
+    new = run(MPC(model, horizon=3.0, dt=0.1, Q=Q, R=R, solver=solver, **extra))
+    for k, (a, b) in enumerate(zip(again, new, strict=True)):
+        assert a.iterations == b.iterations, (k, a.iterations, b.iterations)
+        np.testing.assert_array_equal(a.inputs, b.inputs, err_msg=f"step {k}")

@@ -102,3 +102,47 @@ def test_compiled_tangent_cut_equals_the_reference(quad_setup):
     untouched = np.full(9, 7.0)
     assert not tangent_cut_into(np.zeros(9), P, untouched)
     assert np.all(untouched == 7.0)
+
+
+def test_small_kernels_equal_their_numpy_definitions(quad_setup):
+    """The per-step helpers: shifted plan, terminal check, bound clipping, finiteness."""
+    from ltv_mpc.qp.fused import all_finite, clip_bounds_into, shift_inputs_into, terminal_check
+
+    model, _, _, extra = quad_setup
+    N = 6
+    rng = np.random.default_rng(5)
+    span = model.u_upper - model.u_lower
+    # inputs partly outside U, so that the clip matters
+    prev = model.u_lower + span * rng.uniform(-0.3, 1.3, (N, model.nu))
+    x_N, x_bar = rng.normal(size=model.nx), rng.normal(size=model.nx)
+    _, u_bar = model.steady_state(np.array([0.4, -0.3, 0.0]))
+    K = rng.normal(size=(model.nu, model.nx))
+    out = np.empty((N, model.nu))
+    shift_inputs_into(prev, x_N, x_bar, u_bar, K, model.u_lower, model.u_upper, out)
+    expected = np.vstack([prev[1:], u_bar + K @ (x_N - x_bar)])
+    clipped = np.clip(expected, model.u_lower, model.u_upper)
+    np.testing.assert_array_equal(out[:-1], clipped[:-1])
+    # the feedback row differs from numpy's matrix product in the last bit only
+    np.testing.assert_allclose(out[-1], clipped[-1], rtol=1e-14, atol=1e-15)
+
+    P = extra["terminal_weight"]
+    z = rng.normal(size=40)
+    cols = rng.choice(39, size=model.nx, replace=False).astype(np.int64)
+    d = np.empty(model.nx)
+    dist2, slack = terminal_check(z, cols, x_bar, P, d)
+    np.testing.assert_array_equal(d, z[cols] - x_bar)
+    assert dist2 == pytest.approx(float(d @ P @ d), rel=1e-13)
+    assert slack == z[-1]
+
+    lo = np.array([-np.inf, -1e40, -3.0, 2.0])
+    hi = np.array([np.inf, 1e40, -1.0, np.inf])
+    lo_out, hi_out = np.empty(4), np.empty(4)
+    clip_bounds_into(lo, hi, 1e30, lo_out, hi_out)
+    np.testing.assert_array_equal(lo_out, np.maximum(lo, -1e30))
+    np.testing.assert_array_equal(hi_out, np.minimum(hi, 1e30))
+
+    assert all_finite(z)
+    for bad in (np.nan, np.inf, -np.inf):
+        z_bad = z.copy()
+        z_bad[17] = bad
+        assert not all_finite(z_bad)
