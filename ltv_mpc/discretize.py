@@ -101,7 +101,14 @@ def _accumulate(k: int, w: float, dkx: Any, dku: Any, Ad: Any, Bd: Any) -> None:
 
 @njit(cache=False)
 def _linearize(rhs: Any, jac: Any, X: Any, U: Any, p: Any, h: float,
-               Ad: Any, Bd: Any, F: Any) -> None:
+               Ad: Any, Bd: Any, F: Any, roll: bool) -> None:
+    """Sensitivities ``Ad, Bd`` and images ``F`` of the RK4 map along ``(X, U)``.
+
+    With ``roll`` the states are the rollout itself: ``X[k + 1] = F[k]`` is written as soon as
+    it is known (``X[0]`` given), so one pass gives the rollout and its sensitivities, each
+    stage's right-hand side evaluated once (the same operations as :func:`_rollout`, so the same
+    states to the last bit).
+    """
     N = U.shape[0]
     nx = X.shape[1]
     nu = U.shape[1]
@@ -137,13 +144,19 @@ def _linearize(rhs: Any, jac: Any, X: Any, U: Any, p: Any, h: float,
                 xs[i] = x[i] + c * kv[i]
             prev_x, cur_x = cur_x, prev_x
             prev_u, cur_u = cur_u, prev_u
+        if roll:
+            for i in range(nx):
+                X[k + 1, i] = F[k, i]
 
 
-_KERNELS: dict[type[Model], tuple[Callable[..., None], Callable[..., None]]] = {}
+_KERNELS: dict[type[Model], tuple[Callable[..., None], Callable[..., None],
+                                  Callable[..., None]]] = {}
 
 
-def _kernels(cls: type[Model]) -> tuple[Callable[..., None], Callable[..., None]]:
-    """Per-model kernels with the model's equations bound at compile time.
+def _kernels(cls: type[Model]) -> tuple[Callable[..., None], Callable[..., None],
+                                         Callable[..., None]]:
+    """Per-model kernels (rollout, linearize, both in one pass), the model's equations bound
+    at compile time.
 
     Passing the model's compiled functions as arguments at every call would make numba type
     them at every call (about 0.1 ms per MPC step); closures freeze them once per process.
@@ -159,9 +172,16 @@ def _kernels(cls: type[Model]) -> tuple[Callable[..., None], Callable[..., None]
 
     @njit(cache=False)
     def linearize_kernel(X: Any, U: Any, p: Any, h: float, Ad: Any, Bd: Any, F: Any) -> None:
-        _linearize(rhs, jac, X, U, p, h, Ad, Bd, F)
+        _linearize(rhs, jac, X, U, p, h, Ad, Bd, F, False)
 
-    _KERNELS[cls] = (rollout_kernel, linearize_kernel)
+    @njit(cache=False)
+    def rollout_linearize_kernel(x0: Any, U: Any, p: Any, h: float, X: Any, Ad: Any, Bd: Any,
+                                 F: Any) -> None:
+        for i in range(x0.shape[0]):
+            X[0, i] = x0[i]
+        _linearize(rhs, jac, X, U, p, h, Ad, Bd, F, True)
+
+    _KERNELS[cls] = (rollout_kernel, linearize_kernel, rollout_linearize_kernel)
     return _KERNELS[cls]
 
 

@@ -5,7 +5,8 @@ handful of small numpy calls (each costs microseconds of interpreter overhead, w
 size). Here the same mathematics is written once, index by index, and compiled with numba:
 
 * :meth:`StepWriter.linearize`: rolls the shifted plan out on the nonlinear RK4 model from the
-  measured state and takes the exact RK4 sensitivities along it;
+  measured state and takes the exact RK4 sensitivities along it, in one pass (each RK4 stage's
+  right-hand side evaluated once);
 * :meth:`StepWriter.assemble`: writes the affine LTV dynamics, the initial state, the linear
   cost and the trust-region input bounds into the fixed pattern (``A.data``, ``q``, ``l``,
   ``u``), plus the primal warm start;
@@ -296,13 +297,7 @@ def _fused(cls: type[Model]) -> tuple[Callable[..., None], Callable[..., None]]:
     """Per-model compiled kernels, the model's equations bound once per process."""
     if cls in _FUSED:
         return _FUSED[cls]
-    rollout_kernel, linearize_kernel = _kernels(cls)
-
-    @njit(cache=False)
-    def reference_kernel(x0: Any, U_ref: Any, p: Any, h: float, X_ref: Any, Ad: Any, Bd: Any,
-                         F: Any) -> None:
-        rollout_kernel(x0, U_ref, p, h, X_ref)
-        linearize_kernel(X_ref, U_ref, p, h, Ad, Bd, F)
+    rollout_kernel, _, reference_kernel = _kernels(cls)
 
     @njit(cache=False)
     def read_kernel(z: Any, x_cols: Any, u_cols: Any, U_ref: Any, u_lower: Any,

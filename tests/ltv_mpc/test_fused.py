@@ -34,7 +34,11 @@ def test_assemble_writes_the_affine_dynamics_cost_and_trust_region(which, quad_s
     w.assemble(prob.q, prob.l, prob.u, x0, U, x_bar, u_bar, proximal, 123.0, mpc._trust)
     X = rollout(model, x0, U, dt)
     Ad, Bd, F = linearize(model, X, U, dt)
-    np.testing.assert_allclose(w.X_ref, X, rtol=1e-12, atol=1e-12)
+    # one pass gives the rollout and its sensitivities: the same numbers as the two kernels
+    np.testing.assert_array_equal(w.X_ref, X)
+    np.testing.assert_array_equal(w.Ad, Ad)
+    np.testing.assert_array_equal(w.Bd, Bd)
+    np.testing.assert_array_equal(w.F, F)
     A = lay.A.toarray()
     for k in range(N):
         rows = lay.rows_dyn[k]
