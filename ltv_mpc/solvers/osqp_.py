@@ -74,6 +74,7 @@ class OsqpBackend:
         self._problem: QPProblem | None = None
         self._l = np.zeros(0)
         self._u = np.zeros(0)
+        self._update_error = ""
 
     def setup(self, problem: QPProblem) -> None:
         """Create the workspace from the current values of ``problem``."""
@@ -82,6 +83,7 @@ class OsqpBackend:
         self._ext = None if self.fresh_every_step else _extension_solver(self._solver)
         self._l = np.empty_like(problem.l)
         self._u = np.empty_like(problem.u)
+        self._update_error = ""
         problem.P_changed = problem.A_changed = False
 
     def _new_solver(self, problem: QPProblem) -> osqp.OSQP:
@@ -96,19 +98,34 @@ class OsqpBackend:
     def update(self, problem: QPProblem) -> None:
         """Write the new values into the workspace (the pattern is fixed)."""
         if self.fresh_every_step:
-            self._solver = self._new_solver(problem)
+            try:
+                self._solver = self._new_solver(problem)
+            except Exception as exc:  # noqa: BLE001 - settings passed setup(): bad data
+                cause = exc.__cause__ or exc
+                self._update_error = f"setup: {type(cause).__name__}: {cause}"
             problem.P_changed = problem.A_changed = False
             return
         assert self._solver is not None, "setup() must be called before update()"
         if self._ext is not None:
             # the same calls as osqp.OSQP.update, without its per-call copies and bookkeeping
             clip_bounds_into(problem.l, problem.u, OSQP_INFTY, self._l, self._u)
-            self._ext.update_data_vec(q=problem.q, l=self._l, u=self._u)
+            # OSQP rejects invalid data (l > u) with a non-zero code and keeps the old data:
+            # the next solve would then return the previous QP's solution as "solved"
+            code = self._ext.update_data_vec(problem.q, self._l, self._u)
+            if code:
+                self._update_error = f"update_data_vec: OSQP error code {code}"
             if problem.P_changed or problem.A_changed:
-                self._ext.update_data_mat(
-                    P_x=problem.layout.P.data if problem.P_changed else None, P_i=None,
-                    A_x=problem.layout.A.data if problem.A_changed else None, A_i=None)
-            problem.P_changed = problem.A_changed = False
+                code = self._ext.update_data_mat(
+                    problem.layout.P.data if problem.P_changed else None, None,
+                    problem.layout.A.data if problem.A_changed else None, None)
+                if code:
+                    self._update_error = f"update_data_mat: OSQP error code {code}"
+            # after a rejected update send everything again next time: nothing stays stale
+            problem.P_changed = problem.A_changed = bool(self._update_error)
+            return
+        if bool(np.any(problem.l > problem.u)):  # the public API drops OSQP's error code
+            self._update_error = "update: some l > u (OSQP keeps the previous data)"
+            problem.P_changed = problem.A_changed = True
             return
         kwargs: dict[str, FloatArray] = {"q": problem.q, "l": problem.l, "u": problem.u}
         if problem.P_changed:
@@ -132,6 +149,11 @@ class OsqpBackend:
         """Solve; never raises on a failed solve."""
         assert self._solver is not None, "setup() must be called before solve()"
         start = time.perf_counter()
+        if self._update_error:
+            # the workspace holds the previous QP: solving it would answer the wrong question
+            raw, self._update_error = self._update_error, ""
+            return SolveResult(status=SolveStatus.FAILED, x=None, y=None, iterations=-1,
+                               solve_ms=0.0, raw_status=raw)
         try:
             if self._ext is not None:
                 self._ext.solve()

@@ -121,3 +121,32 @@ def test_pattern_never_changes_and_solver_set_up_once(quad_setup):
     assert (id(A.data), id(P.data)) == data_id  # values were written in place
     assert mpc.backend._solver is workspace  # OSQP workspace set up once
     assert own >= 30 and changed == own  # the values really did change at every own step
+
+
+@pytest.mark.parametrize("path", ["extension", "public", "fresh"])
+def test_rejected_osqp_update_is_a_failed_solve_not_a_stale_one(quad_setup, path, capfd):
+    """OSQP refuses data with ``l > u`` (a non-zero code, the old data kept); solving then
+    would return the *previous* QP's solution as "solved". The backend must report a failure
+    instead, and the next valid update must send everything again."""
+    model, Q, R, extra = quad_setup
+    mpc = MPC(model, horizon=1.0, dt=0.1, Q=Q, R=R, **extra,
+              solver="osqp_fresh" if path == "fresh" else "osqp")
+    x0 = np.zeros(9)
+    x0[:3] = [0.3, -0.2, 0.5]
+    assert mpc.solve(x0, np.zeros(3)).status.usable
+    backend, prob = mpc.backend, mpc.problem
+    if path == "public":
+        backend._ext = None  # the fallback through osqp.OSQP.update
+    row = int(mpc.layout.rows_ubox[0, 0])
+    good_l = prob.l[row]
+    prob.l[row] = prob.u[row] + 1.0
+    backend.update(prob)
+    result = backend.solve()
+    capfd.readouterr()  # OSQP prints its own "ERROR in osqp_update_data_vec"
+    assert result.status.name == "FAILED" and result.x is None, result
+    assert any(w in result.raw_status for w in ("l > u", "error code", "setup")), result
+    if path != "fresh":  # (a new workspace takes everything anyway)
+        assert prob.A_changed and prob.P_changed  # everything is re-sent with the next update
+    prob.l[row] = good_l
+    backend.update(prob)
+    assert backend.solve().status.usable
