@@ -11,7 +11,8 @@ whole loop and over the approach alone (until the output is
 within 0.1 m of theta; after that the vehicle holds its position and most steps take one or two
 ADMM iterations). The ``osqp_fresh`` backend sets OSQP up afresh at every step: the naive path,
 the in-run reference. The first (cold-start) step is excluded from the statistics and reported
-apart. Each loop runs ``--repeats`` times from scratch; the statistics pool the repeats, and,
+apart. Each loop runs ``--repeats`` times from scratch, the backends interleaved (every backend
+once per round); the statistics pool the repeats, and,
 the loop being deterministic, the per-step minimum over the repeats gives the same figures with
 the machine's noise (other processes, frequency changes) removed.
 
@@ -123,6 +124,19 @@ def run_loops(models: list[Any], backend: str, steps: int,
             for i, model in enumerate(models)]
 
 
+def run_interleaved(models: list[Any], backends: list[str], steps: int,
+                    repeats: int = 1) -> list[dict[str, Any]]:
+    """:func:`run_loops` for several backends, the repeats interleaved: round r runs every
+    backend once before round r + 1, so that a slow spell of the machine falls on all of them
+    alike (the warm/fresh ratio compares the same conditions)."""
+    runs: dict[str, list[list[tuple[np.ndarray, int | None, float]]]] = {b: [] for b in backends}
+    for _ in range(max(repeats, 1)):
+        for backend in backends:
+            runs[backend].append(_lockstep(models, backend, steps))
+    return [_record(model, backend, steps, [r[i] for r in runs[backend]])
+            for backend in backends for i, model in enumerate(models)]
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run every requested backend for both agents and print a table (and JSON with --json)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -133,9 +147,8 @@ def main(argv: list[str] | None = None) -> int:
         b for b in available_backends() if b not in ("osqp_qpsolvers",)))
     parser.add_argument("--json", default=None)
     args = parser.parse_args(argv)
-    records = []
-    for backend in args.backends.split(","):
-        records += run_loops([Quadcopter(), Boat()], backend, args.steps, args.repeats)
+    records = run_interleaved([Quadcopter(), Boat()], args.backends.split(","), args.steps,
+                              args.repeats)
     for r in sorted(records, key=lambda rec: rec["agent"] != "quadcopter"):
         a = r["approach"]
         mn = r.get("min_of_repeats", {}).get("step", {})

@@ -124,8 +124,8 @@ class Plan:
         Milliseconds: ``linearize`` (reference rollout and RK4 sensitivities), ``assemble``
         (writing the QP's values in place), ``solve`` (the backend's update, which for OSQP
         re-scales and refactors its KKT matrix, plus the solves), ``in_solver`` (the part of
-        ``solve`` the solver's own timer counts, NaN if it has none: the rest is the interface's
-        and the cutting planes' Python), ``predict`` (nonlinear rollout
+        ``solve`` the solver's own timer counts, OSQP only, NaN for the other backends: the rest
+        is the interface's and the cutting planes' Python), ``predict`` (nonlinear rollout
         of the plan), ``cold_start`` (the conic cold-start SQP that seeds a cutting-plane backend,
         0 otherwise) and ``total`` (the whole call).
     prediction_gap

@@ -61,8 +61,9 @@ class SolveResult:
         The backend's own status text.
     solver_ms
         The solver's own timer, in milliseconds: OSQP's ``run_time`` (the data update since the
-        previous solve, refactorization included, plus the solve), Clarabel's ``solve_time``;
-        NaN when the backend does not report one. ``solve_ms - solver_ms`` is the interface's
+        previous solve, refactorization included, plus the solve); NaN for the other backends.
+        (Clarabel's ``solve_time`` came out 10-16 % above the wall time of the very call it
+        times in our check, so it is not passed on.) ``solve_ms - solver_ms`` is the interface's
         overhead.
     """
 

@@ -171,8 +171,7 @@ class ClarabelBackend:
         }.get(raw, SolveStatus.FAILED)
         x = np.array(sol.x)
         return SolveResult(status=checked(status, x), x=x, y=None,
-                           iterations=int(sol.iterations), solve_ms=elapsed, raw_status=raw,
-                           solver_ms=1e3 * float(sol.solve_time))
+                           iterations=int(sol.iterations), solve_ms=elapsed, raw_status=raw)
 
 
 def register_backend() -> None:
