@@ -174,41 +174,63 @@ def default_backends(quick: bool) -> tuple[str, ...]:
 
 
 # -- measurements -----------------------------------------------------------------------------
-def _agent_record(arrays: dict[str, np.ndarray], i: int, kind: str, backend: str,
+def _agent_record(runs: list[dict[str, np.ndarray]], i: int, kind: str, backend: str,
                   model: Model, spec: Any, dt: float, budget_ms: float,
                   landed: bool | None, loop: str) -> dict[str, Any]:
-    step = arrays[f"agent{i}_timing_agent"]
-    rest = step[1:]
+    """Agent ``i``'s record over the repeats of the scenario run (their arrays, ``runs``).
+
+    Step statistics pool the repeats, each one's first step (the cold start) excluded; when the
+    repeats made the same ADMM iterations at every step (the run is deterministic) the per-step
+    minimum over them gives ``step_ms_min_of_repeats``. Cost and iterations are the first run's.
+    """
+    arrays = runs[0]
+    steps = [np.asarray(r[f"agent{i}_timing_agent"], dtype=float) for r in runs]
+    step = steps[0]
+    rest = np.concatenate([t[1:] for t in steps])
     cost = closed_loop_cost(model, arrays[f"agent{i}_x"], arrays[f"agent{i}_u"],
                             arrays[f"agent{i}_theta"], spec.Q_diagonal, spec.R_diagonal, dt)
     iters = np.asarray(arrays[f"agent{i}_iterations"], dtype=float)
-    return {
+    record = {
         "agent": kind, "agent_index": i, "backend": backend, "loop": loop,
-        "steps": len(step), "first_step_ms": float(step[0]) if len(step) else None,
+        "steps": len(step), "repeats": len(runs),
+        "first_step_ms": float(np.median([t[0] for t in steps])) if len(step) else None,
         "step_ms": step_stats(rest),
-        "phases_ms": {p: step_stats(arrays[f"agent{i}_timing_{p}"][1:])["median"]
-                      for p in PHASES},
+        "phases_ms": {p: step_stats(np.concatenate(
+            [np.asarray(r[f"agent{i}_timing_{p}"], dtype=float)[1:] for r in runs]))["median"]
+            for p in PHASES},
         "iterations": {"median": float(np.median(iters)), "max": int(np.max(iters))},
         "deadline_misses": deadline_misses(rest, 1e3 * dt, budget_ms),
         "closed_loop_cost": cost, "landed": landed,
         "speedup": {}, "cost_gap_pct": {},
         "_samples": rest.tolist(),
     }
+    same = all(np.array_equal(np.asarray(r[f"agent{i}_iterations"]), iters) for r in runs)
+    if same and len(runs) > 1:
+        record["step_ms_min_of_repeats"] = step_stats(
+            np.min(np.stack([t[1:] for t in steps]), axis=0))
+        record["speedup_min_of_repeats"] = {}
+    return record
 
 
-def scenario_records(cfg: BenchConfig, backend: str) -> list[dict[str, Any]]:
-    """Time the scenario's closed loop with one backend: one record per agent."""
+def scenario_records(cfg: BenchConfig, backend: str,
+                     results: list[Any] | None = None) -> list[dict[str, Any]]:
+    """Records of the scenario's closed loop with one backend, one per agent.
+
+    ``results`` are the runs to use (``run_scenario`` results, e.g. interleaved with other
+    backends by :func:`run_bench`); by default one run is made here.
+    """
     from sim.agent import make_model
     from sim.runner import run_scenario
 
     s = cfg.scenario
-    result = run_scenario(s, solver=backend)
-    landed = bool(result.summary["landed"])
+    if results is None:
+        results = [run_scenario(s, solver=backend)]
+    landed = bool(results[0].summary["landed"])
     out = []
     for i, spec in enumerate(s.agents):
         model = make_model(spec.kind)
-        out.append(_agent_record(result.arrays, i, spec.kind, backend, model, spec, s.dt,
-                                 cfg.budget_ms, landed, "scenario"))
+        out.append(_agent_record([r.arrays for r in results], i, spec.kind, backend, model,
+                                 spec, s.dt, cfg.budget_ms, landed, "scenario"))
     return out
 
 
@@ -444,10 +466,18 @@ def run_bench(cfg: BenchConfig, *, log: Any = print) -> dict[str, Any]:
     s = cfg.scenario
     warm_up(cfg)
     records: list[dict[str, Any]] = []
+    from sim.runner import run_scenario
+
+    # the scenario's run, cfg.repeats times per backend, the repeats interleaved (every backend
+    # once per round) so that a slow spell of the machine falls on all of them alike
+    t0 = time.perf_counter()
+    runs: dict[str, list[Any]] = {b: [] for b in cfg.backends}
+    for _ in range(max(cfg.repeats, 1)):
+        for backend in cfg.backends:
+            runs[backend].append(run_scenario(s, solver=backend))
     for backend in cfg.backends:
-        t0 = time.perf_counter()
-        records += scenario_records(cfg, backend)
-        log(f"scenario loop {backend:>15}: {time.perf_counter() - t0:.1f} s")
+        records += scenario_records(cfg, backend, runs[backend])
+    log(f"scenario loops ({max(cfg.repeats, 1)} rounds): {time.perf_counter() - t0:.1f} s")
     setups = single_agent_setups(s)
     baselines: list[dict[str, Any]] = []
     note = None

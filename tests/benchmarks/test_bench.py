@@ -103,6 +103,43 @@ def test_repeats_pool_and_per_step_minimum() -> None:
     assert rec["phases_ms"]["solve"] == pytest.approx(0.8 * 3.0)
 
 
+def test_scenario_repeats_pool_and_per_step_minimum() -> None:
+    """The scenario records pool the repeats of the run and take the per-step minimum."""
+    from types import SimpleNamespace
+
+    from benchmarks.bench import PHASES, scenario_records
+
+    scenario = load_scenario("nominal")
+    cfg = BenchConfig(scenario=scenario, backends=("osqp",), horizons=(10,), single_steps=4,
+                      scaling_steps=3, repeats=2)
+
+    def run(agent_ms: list[float], iterations: list[int]) -> SimpleNamespace:
+        arrays: dict[str, np.ndarray] = {}
+        for i, spec in enumerate(scenario.agents):
+            nx, nu = (9, 4) if spec.kind == "quadcopter" else (6, 3)
+            arrays[f"agent{i}_timing_agent"] = np.array(agent_ms)
+            for p in PHASES:
+                arrays[f"agent{i}_timing_{p}"] = 0.25 * np.array(agent_ms)
+            arrays[f"agent{i}_iterations"] = np.array(iterations)
+            arrays[f"agent{i}_x"] = np.zeros((5, nx))
+            arrays[f"agent{i}_u"] = np.zeros((4, nu))
+            arrays[f"agent{i}_theta"] = np.ones((4, 3))
+        return SimpleNamespace(arrays=arrays, summary={"landed": True})
+
+    recs = scenario_records(cfg, "fake", [run([50.0, 1.0, 5.0, 3.0], [9, 3, 2, 2]),
+                                          run([60.0, 4.0, 2.0, 3.0], [9, 3, 2, 2])])
+    for rec in recs:
+        assert rec["repeats"] == 2
+        assert rec["step_ms"] == step_stats([1.0, 5.0, 3.0, 4.0, 2.0, 3.0])
+        assert rec["step_ms_min_of_repeats"] == step_stats([1.0, 2.0, 3.0])
+        assert rec["first_step_ms"] == pytest.approx(55.0)
+        assert rec["phases_ms"]["solve"] == pytest.approx(0.25 * 3.0)
+    # repeats that made different iterations are not the same run: no per-step minimum
+    recs = scenario_records(cfg, "fake", [run([50.0, 1.0, 5.0, 3.0], [9, 3, 2, 2]),
+                                          run([60.0, 4.0, 2.0, 3.0], [9, 3, 3, 2])])
+    assert all("step_ms_min_of_repeats" not in r for r in recs)
+
+
 @pytest.fixture(scope="module")
 def tiny_doc() -> dict:
     """A tiny run: 0.5 s of the nominal scenario, two backends, short loops."""
