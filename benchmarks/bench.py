@@ -4,14 +4,19 @@ Three measurements, all in one run so that every ratio compares numbers from the
 state:
 
 scenario loop
-    The scenario's multi-agent closed loop (Algorithm 1, :func:`sim.runner.run_scenario`) once
-    per QP backend; every controller step of every agent is timed, split into ``linearize``,
-    ``assemble``, ``solve`` and ``trigger``, and ``step`` (the agent's whole step).
+    The scenario's multi-agent closed loop (Algorithm 1, :func:`sim.runner.run_scenario`),
+    ``repeats`` times per QP backend, the backends interleaved; every controller step of every
+    agent is timed, split into ``linearize``, ``assemble``, ``solve`` and ``trigger``, and
+    ``step`` (the agent's whole step).
 single-agent loop
     Each vehicle alone from the scenario's initial state toward the fixed ``theta(t0)`` on the
     undisturbed RK4 plant (:func:`benchmarks.baselines.closed_loop`), run by every backend and
-    by the baselines (IPOPT NMPC, qpmpc + DAQP). Speed-ups (ratio of medians) and closed-loop
-    cost gaps are computed in this loop only, so that they compare like with like.
+    by the baselines (IPOPT NMPC, qpmpc + DAQP), ``repeats`` times, all of them interleaved.
+    Speed-ups (ratio of medians) and closed-loop cost gaps are computed in this loop, so that
+    they compare like with like (the scenario records' speed-up uses the same baseline medians).
+
+Step statistics and deadline misses pool the repeats; where the repeats made the same
+iterations at every step, ``step_ms_min_of_repeats`` takes per step the fastest repeat.
 scaling
     The single-agent quadcopter loop for several horizons ``N`` (horizon ``N * dt``).
 
@@ -190,7 +195,7 @@ def _agent_record(runs: list[dict[str, np.ndarray]], i: int, kind: str, backend:
     cost = closed_loop_cost(model, arrays[f"agent{i}_x"], arrays[f"agent{i}_u"],
                             arrays[f"agent{i}_theta"], spec.Q_diagonal, spec.R_diagonal, dt)
     iters = np.asarray(arrays[f"agent{i}_iterations"], dtype=float)
-    record = {
+    record: dict[str, Any] = {
         "agent": kind, "agent_index": i, "backend": backend, "loop": loop,
         "steps": len(step), "repeats": len(runs),
         "first_step_ms": float(np.median([t[0] for t in steps])) if len(step) else None,
@@ -312,16 +317,19 @@ def _loop_record(setup: SingleAgentSetup, name: str, runs: list[Any], cfg: Bench
                  phases: list[dict[str, list[float]]] | None) -> dict[str, Any]:
     """The record of ``cfg.repeats`` runs of the same single-agent loop.
 
-    Step statistics pool the repeats (first step of each excluded); ``step_ms_min_of_repeats``
-    takes, step by step, the fastest of the repeats (the loop is the same every time, so this
-    removes the machine's noise) before the statistics. Cost, landing and iterations are those
-    of the first run; ``cost_spread`` is the largest difference of the cost between repeats.
+    Step statistics pool the repeats (first step of each excluded); when the repeats made the
+    same iterations at every step (the same run), ``step_ms_min_of_repeats`` takes, step by
+    step, the fastest of the repeats before the statistics (this removes the machine's noise).
+    Cost, landing and iterations are those of the first run; ``cost_spread`` is the largest
+    difference of the cost between repeats.
     """
     s = cfg.scenario
     run = runs[0]
     totals = [np.asarray(r.total_ms, dtype=float) for r in runs]
     rest = np.concatenate([t[1:] for t in totals])
-    least = np.min(np.stack([t[1:] for t in totals]), axis=0)
+    same = all(np.array_equal(np.asarray(r.iterations), np.asarray(run.iterations))
+               for r in runs)
+    least = np.min(np.stack([t[1:] for t in totals]), axis=0) if same else None
     costs = [closed_loop_cost(setup.model, r.states, r.inputs, setup.theta,
                               setup.spec.Q_diagonal, setup.spec.R_diagonal, s.dt) for r in runs]
     y = run.states @ setup.model.C.T
@@ -334,20 +342,24 @@ def _loop_record(setup: SingleAgentSetup, name: str, runs: list[Any], cfg: Bench
         phase_ms = {p: step_stats(np.concatenate([np.asarray(getattr(r, f"{p}_ms"))[1:]
                                                   for r in runs]))["median"]
                     for p in ("linearize", "solve")}
-    return {
+    record: dict[str, Any] = {
         "agent": setup.kind, "backend": name, "name": name, "loop": "single-agent",
         "steps": len(totals[0]), "repeats": len(runs),
         "first_step_ms": float(np.median([t[0] for t in totals])) if len(totals[0]) else None,
-        "step_ms": step_stats(rest), "step_ms_min_of_repeats": step_stats(least),
+        "step_ms": step_stats(rest),
         "phases_ms": phase_ms,
         "iterations": {"median": float(np.median(iters)), "max": int(np.max(iters))},
         "deadline_misses": deadline_misses(rest, 1e3 * s.dt, cfg.budget_ms),
         "closed_loop_cost": costs[0], "cost_spread": float(max(costs) - min(costs)),
         "landed": _reached(setup, y, s),
         "final_error_m": final_error, "success_steps": int(np.sum(run.success)),
-        "speedup": {}, "speedup_min_of_repeats": {}, "cost_gap_pct": {},
+        "speedup": {}, "cost_gap_pct": {},
         "_samples": rest.tolist(),
     }
+    if least is not None:  # the repeats were the same run: the per-step minimum removes noise
+        record["step_ms_min_of_repeats"] = step_stats(least)
+        record["speedup_min_of_repeats"] = {}
+    return record
 
 
 def _reached(setup: SingleAgentSetup, y: FloatArray, s: Any) -> bool:
@@ -507,14 +519,22 @@ def run_bench(cfg: BenchConfig, *, log: Any = print) -> dict[str, Any]:
                      "duration": s.duration, "terminal": s.terminal, "mode": s.mode,
                      "agents": [a.kind for a in s.agents]},
         "budget_ms": cfg.budget_ms, "period_ms": 1e3 * s.dt,
+        "scenario_loop": {
+            "repeats": max(cfg.repeats, 1),
+            "note": ("the scenario's multi-agent run, `repeats` times per backend, the backends "
+                     "interleaved; step statistics and deadline misses pool the repeats (first "
+                     "step of each excluded); step_ms_min_of_repeats and speedup_min_of_repeats "
+                     "use the per-step minimum when the repeats made the same iterations")},
         "single_agent_loop": {
             "steps": cfg.single_steps, "repeats": cfg.repeats,
             "theta": setups[0].theta.tolist() if setups else None,
             "note": ("single agent, fixed theta(t0), undisturbed RK4 plant, run `repeats` times "
-                     "from a cold start; step statistics pool the repeats; speed-up and "
+                     "from a cold start, the repeats of all backends and baselines "
+                     "interleaved; step statistics pool the repeats; speed-up and "
                      "cost-gap ratios are computed in this loop (speed-up is also given for "
-                     "the scenario records, against the same baseline medians); "
-                     "speedup_min_of_repeats uses the per-step minimum over the repeats")},
+                     "the scenario records, whose agent step includes the trigger, against "
+                     "the same baseline medians); speedup_min_of_repeats uses the per-step "
+                     "minimum over the repeats")},
         "baselines_note": note,
         "baselines": baselines, "records": records, "scaling": scaling,
     }
@@ -658,7 +678,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, help="override the scenario duration, in s")
     p.add_argument("--no-baselines", action="store_true", help="skip IPOPT and qpmpc")
     p.add_argument("--repeats", type=_int_at_least(1), default=None,
-                   help="runs of each single-agent loop, pooled (default 3, 1 with --quick)")
+                   help="runs of each scenario and single-agent loop, interleaved and pooled "
+                        "(default 3, 1 with --quick)")
     return p
 
 

@@ -45,9 +45,16 @@ PHASES = ("linearize", "assemble", "solve", "step", "in_solver")
 def _stats(arr: np.ndarray) -> dict[str, dict[str, float]]:
     if arr.shape[0] == 0:
         return {name: {"median": float("nan"), "p99": float("nan")} for name in PHASES}
-    return {name: {"median": float(np.median(arr[:, i])),
-                   "p99": float(np.percentile(arr[:, i], 99))}
-            for i, name in enumerate(PHASES)}
+    out = {}
+    for i, name in enumerate(PHASES):
+        col = arr[:, i]
+        if name == "in_solver":  # NaN where the solver has no timer or a solve raised
+            col = col[np.isfinite(col)]
+        if col.size == 0:
+            out[name] = {"median": float("nan"), "p99": float("nan")}
+        else:
+            out[name] = {"median": float(np.median(col)), "p99": float(np.percentile(col, 99))}
+    return out
 
 
 def _lockstep(models: list[Any], backend: str, steps: int,

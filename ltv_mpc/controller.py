@@ -463,11 +463,15 @@ class MPC:
         # compile (or load) every kernel of the real-time step now, not in the first steps
         self._writer.read_plan(self._writer.z, U0, x_bar, x_bar, u_bar)
         tangent_cut_into(np.ones(m.nx), self.P_terminal, np.empty(m.nx))
+        all_finite(self._writer.z)
         terminal_check(self._writer.z, self._x_N_cols, x_bar, self._P_c, self._d_terminal)
         shift_inputs_into(U0, x_bar, x_bar, u_bar, self._K_c, self._u_lower, self._u_upper,
                           self._U_shift)
         if rows == "cuts":
             self._write_cuts(x_bar, self.alpha_bar)
+        # whatever the build's writes left in the memory (a cut, were the steady state's rollout
+        # off x_bar), a new controller starts from nothing, exactly like a reset one
+        self.memory = _Memory()
 
     def _set_weights(self, prob: QPProblem, proximal: float) -> None:
         prob.set_weights(Q=self.Q, R=self.R, P_terminal=self.P_terminal, dt=self.dt,
@@ -526,7 +530,8 @@ class MPC:
         delegate = self._cold_start_delegate() if cold else None
         cold_start_ms = 0.0
         if delegate is not None:
-            delegate.reset()
+            # memory only: its workspace is the one MPC.reset() (or its build) left
+            delegate.memory = _Memory()
             seeded = delegate.solve(x0, theta_arr, alpha=alpha_k)
             cold_start_ms = seeded.timing["total"]
             if not seeded.fallback:
@@ -775,8 +780,9 @@ class MPC:
         if not self.backend.warm_startable:
             return
         y_prev = self.memory.y
+        # mode="clip" writes straight into the buffer (the indices are valid by construction)
         y = None if y_prev is None else np.take(y_prev, self.layout.y_shift,
-                                                out=self._y_shifted)
+                                                out=self._y_shifted, mode="clip")
         # consume the fresh slots also without duals: left over, they would zero valid duals
         self.backend.warm_start(self._writer.z, self._fresh_duals(y))
 

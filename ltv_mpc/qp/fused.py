@@ -248,8 +248,9 @@ def all_finite(x: Any) -> bool:
 def clip_bounds_into(lo: Any, hi: Any, big: float, lo_out: Any, hi_out: Any) -> None:
     """``lo_out = max(lo, -big)``, ``hi_out = min(hi, big)`` (a solver's finite infinity)."""
     for i in range(lo.shape[0]):
-        lo_out[i] = lo[i] if lo[i] > -big else -big
-        hi_out[i] = hi[i] if hi[i] < big else big
+        # written so that a NaN bound stays NaN (as with np.maximum), never a free row
+        lo_out[i] = -big if lo[i] < -big else lo[i]
+        hi_out[i] = big if hi[i] > big else hi[i]
 
 
 @njit(cache=True)

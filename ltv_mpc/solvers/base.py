@@ -61,7 +61,9 @@ class SolveResult:
         The backend's own status text.
     solver_ms
         The solver's own timer, in milliseconds: OSQP's ``run_time`` (the data update since the
-        previous solve, refactorization included, plus the solve); NaN for the other backends.
+        previous solve, refactorization included, plus the solve; for a new workspace, as in
+        ``osqp_fresh``, its set-up and the solve); 0 when a rejected update kept the solver from
+        running; NaN for the other backends.
         (Clarabel's ``solve_time`` came out 10-16 % above the wall time of the very call it
         times in our check, so it is not passed on.) ``solve_ms - solver_ms`` is the interface's
         overhead.

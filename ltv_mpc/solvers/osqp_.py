@@ -83,6 +83,7 @@ class OsqpBackend:
         self._ext = None if self.fresh_every_step else _extension_solver(self._solver)
         self._l = np.empty_like(problem.l)
         self._u = np.empty_like(problem.u)
+        clip_bounds_into(problem.l, problem.u, OSQP_INFTY, self._l, self._u)  # compiled now
         self._update_error = ""
         problem.P_changed = problem.A_changed = False
 
@@ -153,7 +154,7 @@ class OsqpBackend:
             # the workspace holds the previous QP: solving it would answer the wrong question
             raw, self._update_error = self._update_error, ""
             return SolveResult(status=SolveStatus.FAILED, x=None, y=None, iterations=-1,
-                               solve_ms=0.0, raw_status=raw)
+                               solve_ms=0.0, raw_status=raw, solver_ms=0.0)
         try:
             if self._ext is not None:
                 self._ext.solve()

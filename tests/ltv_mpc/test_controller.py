@@ -199,20 +199,21 @@ def test_option_flags_must_be_booleans():
         MPCOptions(delegate_out_of_reach="yes")
 
 
-@pytest.mark.parametrize("solver", ["osqp", "clarabel"])
-def test_reset_gives_the_plans_of_a_new_controller(quad_setup, solver):
+@pytest.mark.parametrize(("which", "solver"), [("quad", "osqp"), ("quad", "clarabel"),
+                                               ("boat", "osqp")])
+def test_reset_gives_the_plans_of_a_new_controller(quad_setup, boat_setup, which, solver):
     """``reset()`` forgets everything, the solver's adapted state included.
 
     OSQP adapts its step size ``rho`` from solve to solve and Clarabel equilibrates its data at
     set-up; a controller that kept either after ``reset()`` would plan differently from a new
-    one. Ten closed-loop steps from 5 m up (out of reach, then cuts) after a first run and a
-    reset must give bit for bit the plans of a new controller.
+    one. Ten closed-loop steps (the quadcopter from 5 m up: out of reach, then cuts) after a
+    first run and a reset must give bit for bit the plans of a new controller.
     """
-    model, Q, R, extra = quad_setup
+    model, Q, R, extra = quad_setup if which == "quad" else boat_setup
 
     def run(mpc):
-        x = np.zeros(9)
-        x[:3] = [4.0, 2.0, 5.0]
+        x = np.zeros(model.nx)
+        x[:3] = [4.0, 2.0, 5.0] if which == "quad" else [-3.0, -1.5, 0.0]
         plans = []
         for _ in range(10):
             plans.append(mpc.solve(x, np.zeros(3)))

@@ -138,9 +138,9 @@ def test_small_kernels_equal_their_numpy_definitions(quad_setup):
     assert dist2 == pytest.approx(float(d @ P @ d), rel=1e-13)
     assert slack == z[-1]
 
-    lo = np.array([-np.inf, -1e40, -3.0, 2.0])
-    hi = np.array([np.inf, 1e40, -1.0, np.inf])
-    lo_out, hi_out = np.empty(4), np.empty(4)
+    lo = np.array([-np.inf, -1e40, -3.0, 2.0, np.nan])
+    hi = np.array([np.inf, 1e40, -1.0, np.inf, np.nan])
+    lo_out, hi_out = np.empty(5), np.empty(5)
     clip_bounds_into(lo, hi, 1e30, lo_out, hi_out)
     np.testing.assert_array_equal(lo_out, np.maximum(lo, -1e30))
     np.testing.assert_array_equal(hi_out, np.minimum(hi, 1e30))
