@@ -108,6 +108,10 @@ def main(argv: list[str] | None = None) -> int:
                       f"median {r['median_ms']:.3f} ms  p99 {r['p99_ms']:.2f} ms  "
                       f"iterations {r['iterations_median']:.0f} (total {r['iterations_total']})  "
                       f"cost {r['cost']:.3f}  final {r['final_error_m']:.1e} m", flush=True)
+            if "options" in cand:  # the scenario builds its own controllers: not applied
+                print(f"round {rnd} {json.dumps(cand):48s} {'wind':10s} "
+                      "skipped (\"options\" apply to the loops only)", flush=True)
+                continue
             w = _wind(settings)
             print(f"round {rnd} {json.dumps(cand):48s} {'wind':10s} "
                   f"median {w['median_ms']:.3f} ms  p99 {w['p99_ms']:.2f} ms  "
