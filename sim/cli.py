@@ -51,24 +51,21 @@ def _int_at_least(low: int) -> Callable[[str], int]:
     return parse
 
 
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = float("nan")
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"got {text!r}, expected a positive number")
-    return value
+def _float_where(ok: Callable[[float], bool], expected: str) -> Callable[[str], float]:
+    """An argparse type: a float for which ``ok`` holds (text that is no number fails it)."""
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            value = float("nan")
+        if not ok(value):
+            raise argparse.ArgumentTypeError(f"got {text!r}, expected {expected}")
+        return value
+    return parse
 
 
-def _probability(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = float("nan")
-    if not 0.0 <= value < 1.0:
-        raise argparse.ArgumentTypeError(f"got {text!r}, expected a probability in [0, 1)")
-    return value
+_positive_float = _float_where(lambda v: math.isfinite(v) and v > 0, "a positive number")
+_probability = _float_where(lambda v: 0.0 <= v < 1.0, "a probability in [0, 1)")
 
 
 def _probabilities(text: str) -> list[float]:
