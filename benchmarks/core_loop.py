@@ -10,7 +10,10 @@ OSQP's ``run_time``: its data update with the KKT refactorization, and the solve
 whole loop and over the approach alone (until the output is
 within 0.1 m of theta; after that the vehicle holds its position and most steps take one or two
 ADMM iterations). The ``osqp_fresh`` backend sets OSQP up afresh at every step: the naive path,
-the in-run reference. The first (cold-start) step is excluded from the statistics and reported
+the in-run reference. Each vehicle runs with the backend's defaults for it (OSQP has settings
+tuned for the boat, :data:`ltv_mpc.solvers.osqp_.VEHICLE_SETTINGS`); ``osqp@generic`` runs
+OSQP with its generic defaults for both vehicles, so the boat/quadcopter ratio is printed for
+the same settings too. The first (cold-start) step is excluded from the statistics and reported
 apart. Each loop runs ``--repeats`` times from scratch, the backends interleaved (every backend
 once per round); the statistics pool the repeats, and,
 the loop being deterministic, the per-step minimum over the repeats gives the same figures with
@@ -19,7 +22,7 @@ the machine's noise (other processes, frequency changes) removed.
 Usage::
 
     python -m benchmarks.core_loop [--steps 200] [--repeats 3]
-                                   [--backends osqp,osqp_fresh,clarabel,...]
+                                   [--backends osqp,osqp_fresh,osqp@generic,clarabel,...]
 """
 
 from __future__ import annotations
@@ -33,6 +36,8 @@ import numpy as np
 
 from ltv_mpc import MPC, Boat, Quadcopter, available_backends
 from ltv_mpc.discretize import rollout
+from ltv_mpc.errors import bad_value
+from ltv_mpc.solvers import make_backend, vehicle_settings
 
 WEIGHTS = {"quadcopter": ([30, 30, 6, 1, 1, 1, 1, 1, 1], [1, 1, 1, 1]),
            "boat": ([5, 5, 1, 1, 1, 1], [1, 1, 1])}
@@ -57,6 +62,23 @@ def _stats(arr: np.ndarray) -> dict[str, dict[str, float]]:
     return out
 
 
+def backend_settings(label: str, kind: str) -> tuple[str, dict[str, Any]]:
+    """The solver and settings of a backend label for vehicle ``kind``.
+
+    ``NAME`` runs the backend with its defaults for the vehicle (its tuned settings, if it has
+    any: :func:`ltv_mpc.solvers.vehicle_settings`); ``NAME@generic`` runs it with the backend's
+    generic defaults for every vehicle (the tuned keys set back to them), the like-for-like
+    reference.
+    """
+    solver, _, variant = label.partition("@")
+    if variant not in ("", "generic"):
+        raise bad_value("backends", label, "NAME or NAME@generic")
+    if not variant:
+        return solver, {}
+    generic = make_backend(solver).settings
+    return solver, {k: generic[k] for k in vehicle_settings(solver, kind) if k in generic}
+
+
 def _lockstep(models: list[Any], backend: str, steps: int,
               ) -> list[tuple[np.ndarray, int | None, float]]:
     """The closed loops of several agents advanced in turn, step by step, so that every agent
@@ -69,7 +91,9 @@ def _lockstep(models: list[Any], backend: str, steps: int,
     mpcs, xs, targets = [], [], []
     for model in models:
         Q, R = WEIGHTS[model.kind]
-        mpcs.append(MPC(model, horizon=3.0, dt=0.1, Q=Q, R=R, solver=backend))
+        solver, settings = backend_settings(backend, model.kind)
+        mpcs.append(MPC(model, horizon=3.0, dt=0.1, Q=Q, R=R, solver=solver,
+                        solver_settings=settings))
         x = np.zeros(model.nx)
         start = STARTS[model.kind]
         x[: len(start)] = start
@@ -151,7 +175,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=3,
                         help="closed loops per backend (statistics pool them)")
     parser.add_argument("--backends", default=",".join(
-        b for b in available_backends() if b not in ("osqp_qpsolvers",)))
+        [b for b in available_backends() if b not in ("osqp_qpsolvers",)] + ["osqp@generic"]),
+                        help="comma-separated backend names; NAME@generic runs NAME with its "
+                             "generic defaults for both vehicles (no per-vehicle tuning)")
     parser.add_argument("--json", default=None)
     args = parser.parse_args(argv)
     records = run_interleaved([Quadcopter(), Boat()], args.backends.split(","), args.steps,
@@ -183,15 +209,17 @@ def main(argv: list[str] | None = None) -> int:
             appr = med("quadcopter", "osqp_fresh", True) / med("quadcopter", "osqp", True)
             print(f"[{title}] osqp warm vs set-up-every-step (quadcopter): {loop:.2f}x over the "
                   f"loop, {appr:.2f}x over the approach")
-        if ("boat", "osqp") in by and ("quadcopter", "osqp") in by:
-            loop = med("boat", "osqp", False) / med("quadcopter", "osqp", False)
-            appr = med("boat", "osqp", True) / med("quadcopter", "osqp", True)
-            print(f"[{title}] boat step / quadcopter step (osqp): {loop:.2f} over the loop, "
-                  f"{appr:.2f} over the approach")
-            inside = (med("boat", "osqp", False, phase="in_solver")
-                      / med("quadcopter", "osqp", False, phase="in_solver"))
-            print(f"[{title}] boat / quadcopter time inside OSQP (its own timer: update, "
-                  f"refactorization and solve): {inside:.2f} over the loop")
+        for label in ("osqp", "osqp@generic"):
+            if ("boat", label) not in by or ("quadcopter", label) not in by:
+                continue
+            loop = med("boat", label, False) / med("quadcopter", label, False)
+            appr = med("boat", label, True) / med("quadcopter", label, True)
+            print(f"[{title}] boat step / quadcopter step ({label}): {loop:.2f} over the "
+                  f"loop, {appr:.2f} over the approach")
+            inside = (med("boat", label, False, phase="in_solver")
+                      / med("quadcopter", label, False, phase="in_solver"))
+            print(f"[{title}] boat / quadcopter time inside OSQP ({label}; its own timer: "
+                  f"update, refactorization and solve): {inside:.2f} over the loop")
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:
             json.dump(records, fh, indent=1)

@@ -1,24 +1,27 @@
 """OSQP settings on the closed loop: how each candidate changes speed, iterations and the result.
 
 Each candidate (a JSON object of OSQP settings, optionally with ``"options"`` for
-:class:`ltv_mpc.MPCOptions`) runs two closed loops of the quadcopter with ``solver="osqp"``:
+:class:`ltv_mpc.MPCOptions`) applies to one vehicle (``--agent``, default the quadcopter), over
+that vehicle's defaults (:data:`ltv_mpc.solvers.osqp_.VEHICLE_SETTINGS`, so ``{}`` is what the
+vehicle runs with), and runs two closed loops of it with ``solver="osqp"``:
 
 * the benchmark's single-agent loop of ``nominal`` (40 steps from the scenario's start toward
   theta(t0), the loop of ``ltv-mpc bench``), and
-* the core-engine loop (:mod:`benchmarks.core_loop`: 200 steps from rest at [4, 2, 5] to 0);
+* the core-engine loop (:mod:`benchmarks.core_loop`: 200 steps from rest at its start to 0);
 
-and the ``wind`` scenario (Algorithm 1, both agents; theta renegotiated during the gust). It
-prints the median and p99 step time (the whole ``MPC.solve`` call; the agent's step in the
-scenario), the median, maximum and total ADMM iterations of the quadcopter, the closed-loop cost
-(eq. 5 on the actual trajectory) and the final distance to theta (the loops), the theta updates
-and the landing offset (the scenario). ``"options"`` applies to the loops only. Candidates run
-in turn, ``--repeats`` times each, interleaved, so the machine's drifts hit them alike; compare
-a candidate's iterations and cost to the default's, and its times only to those of the same
-round.
+and the ``wind`` scenario (Algorithm 1, both agents, the candidate applied to the chosen
+vehicle only; theta renegotiated during the gust). It prints the median and p99 step time (the
+whole ``MPC.solve`` call; the agent's step in the scenario), the median, maximum and total ADMM
+iterations of the vehicle, the closed-loop cost (eq. 5 on the actual trajectory) and the final
+distance to theta (the loops), the theta updates and the landing offset (the scenario).
+``"options"`` applies to the loops only. Candidates run in turn, ``--repeats`` times each,
+interleaved, so the machine's drifts hit them alike; compare a candidate's iterations and cost
+to the default's, and its times only to those of the same round.
 
 Usage::
 
     python -m benchmarks.osqp_settings '{}' '{"check_termination": 1}' '{"scaling": 0}'
+    python -m benchmarks.osqp_settings --agent boat '{}' '{"scaling": 1}'
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ import numpy as np
 
 from ltv_mpc import MPC
 from ltv_mpc.discretize import rollout
+from ltv_mpc.solvers import vehicle_settings
 
 
 def _loop(mpc: MPC, x0: np.ndarray, theta: np.ndarray, steps: int) -> dict[str, Any]:
@@ -58,30 +62,36 @@ def _loop(mpc: MPC, x0: np.ndarray, theta: np.ndarray, steps: int) -> dict[str, 
             "cost": cost, "final_error_m": float(np.linalg.norm(model.C @ x - model.C @ x_bar))}
 
 
-def loops() -> list[tuple[str, Any, np.ndarray, np.ndarray, int, Any]]:
-    """The two loops: (name, model, x0, theta, steps, (Q, R))."""
+AGENTS = ("quadcopter", "boat")
+
+
+def loops(agent: str = "quadcopter") -> list[tuple[str, Any, np.ndarray, np.ndarray, int, Any]]:
+    """The two loops of vehicle ``agent``: (name, model, x0, theta, steps, (Q, R))."""
     from benchmarks import bench, core_loop
     from sim.scenario import load_scenario
 
     s = load_scenario("nominal")
-    setup = bench.single_agent_setups(s)[0]
+    setup = next(x for x in bench.single_agent_setups(s) if x.kind == agent)
     model = setup.model
     x_core = np.zeros(model.nx)
-    x_core[:3] = core_loop.STARTS["quadcopter"]
-    Q, R = core_loop.WEIGHTS["quadcopter"]
+    start = core_loop.STARTS[agent]
+    x_core[: len(start)] = start
+    Q, R = core_loop.WEIGHTS[agent]
     return [("bench-loop", model, setup.x0, setup.theta, 40,
              (setup.spec.Q_diagonal, setup.spec.R_diagonal)),
             ("core-loop", model, x_core, core_loop.THETA, 200, (Q, R))]
 
 
-def _wind(settings: dict[str, Any]) -> dict[str, Any]:
-    """The ``wind`` scenario with these OSQP settings: the quadcopter's step statistics."""
+def _wind(settings: dict[str, Any], agent: str = "quadcopter") -> dict[str, Any]:
+    """The ``wind`` scenario with these OSQP settings for ``agent``: its step statistics."""
     from sim.runner import run_scenario
     from sim.scenario import load_scenario
 
-    run = run_scenario(load_scenario("wind"), solver="osqp", solver_settings=settings)
-    t = np.asarray(run.arrays["agent0_timing_agent"][1:], dtype=float)
-    it = np.asarray(run.arrays["agent0_iterations"][1:])
+    scenario = load_scenario("wind")
+    i = [a.kind for a in scenario.agents].index(agent)
+    run = run_scenario(scenario, solver="osqp", settings_by_kind={agent: settings})
+    t = np.asarray(run.arrays[f"agent{i}_timing_agent"][1:], dtype=float)
+    it = np.asarray(run.arrays[f"agent{i}_iterations"][1:])
     return {"median_ms": float(np.median(t)), "p99_ms": float(np.percentile(t, 99)),
             "max_ms": float(t.max()), "iterations_median": float(np.median(it)),
             "iterations_max": int(it.max()), "iterations_total": int(it.sum()),
@@ -94,13 +104,17 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("candidates", nargs="*", default=["{}"],
                         help='JSON objects of OSQP settings (an "options" key: MPCOptions)')
+    parser.add_argument("--agent", choices=AGENTS, default="quadcopter",
+                        help="the vehicle the candidates apply to (default: quadcopter)")
     parser.add_argument("--repeats", type=int, default=1)
     args = parser.parse_args(argv)
     candidates = [json.loads(c) for c in args.candidates]
+    print(f"# {args.agent}: candidates over its defaults, DEFAULT_SETTINGS updated with "
+          f"{json.dumps(vehicle_settings('osqp', args.agent))}", flush=True)
     for rnd in range(args.repeats):
         for cand in candidates:
             settings = {k: v for k, v in cand.items() if k != "options"}
-            for name, model, x0, theta, steps, (Q, R) in loops():
+            for name, model, x0, theta, steps, (Q, R) in loops(args.agent):
                 mpc = MPC(model, horizon=3.0, dt=0.1, Q=Q, R=R, solver="osqp",
                           solver_settings=settings, options=cand.get("options"))
                 r = _loop(mpc, x0, theta, steps)
@@ -112,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"round {rnd} {json.dumps(cand):48s} {'wind':10s} "
                       "skipped (\"options\" apply to the loops only)", flush=True)
                 continue
-            w = _wind(settings)
+            w = _wind(settings, args.agent)
             print(f"round {rnd} {json.dumps(cand):48s} {'wind':10s} "
                   f"median {w['median_ms']:.3f} ms  p99 {w['p99_ms']:.2f} ms  "
                   f"max {w['max_ms']:.2f} ms  iterations {w['iterations_median']:.0f} "

@@ -344,7 +344,9 @@ class MPC:
     ingredients
         Precomputed :class:`terminal_sets.TerminalIngredients` (skips their computation).
     solver_settings
-        Backend settings overriding its defaults.
+        Backend settings overriding its defaults (the backend's defaults for this vehicle: some
+        backends carry settings tuned per vehicle kind, see
+        :func:`ltv_mpc.solvers.vehicle_settings`).
     options
         :class:`MPCOptions`, or a mapping of its fields.
     """
@@ -387,7 +389,7 @@ class MPC:
         self._conic = info.conic
         self._delegate: MPC | None = None
         self.memory = _Memory()
-        self._build(make_backend(solver, solver_settings))
+        self._build(make_backend(solver, solver_settings, kind=model.kind))
 
     # -- construction --------------------------------------------------------------------------
     def _ingredients(self, ingredients: Any, P: ArrayLike | None, K: ArrayLike | None,

@@ -104,6 +104,7 @@ class FailingBackend:
         self.name = f"{inner.name}+faults"
         self.conic = inner.conic
         self.warm_startable = inner.warm_startable
+        self.settings = inner.settings
         self.schedule = FaultSchedule(config.every, config.seed)
         self.calls = 0
         self.failures = 0

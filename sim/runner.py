@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from ltv_mpc.errors import bad_value
 from ltv_mpc.faults import inject_faults
 from ltv_mpc.models.base import FloatArray, Model
 from sim import results
@@ -122,7 +123,8 @@ def default_out_dir(name: str) -> Path:
 def run_scenario(scenario: Scenario, *, solver: str | None = None, terminal: str | None = None,
                  out_dir: str | Path | None = None, progress: bool = False,
                  on_step: Callable[[StepInfo], None] | None = None,
-                 solver_settings: Mapping[str, Any] | None = None) -> RunResult:
+                 solver_settings: Mapping[str, Any] | None = None,
+                 settings_by_kind: Mapping[str, Mapping[str, Any]] | None = None) -> RunResult:
     """Run Algorithm 1 in closed loop.
 
     Parameters
@@ -141,7 +143,12 @@ def run_scenario(scenario: Scenario, *, solver: str | None = None, terminal: str
     on_step
         Called with a :class:`StepInfo` after every step.
     solver_settings
-        Backend settings for every agent's MPC (e.g. OSQP's), overriding its defaults.
+        Backend settings for every agent's MPC (e.g. OSQP's), overriding its defaults (for
+        each vehicle the backend's defaults for that vehicle, see
+        :func:`ltv_mpc.solvers.vehicle_settings`).
+    settings_by_kind
+        Backend settings per vehicle kind (``{"boat": {...}}``), applied over
+        ``solver_settings`` to the agents of that kind only.
 
     Returns
     -------
@@ -164,7 +171,14 @@ def run_scenario(scenario: Scenario, *, solver: str | None = None, terminal: str
     states = [initial_state(m, a) for m, a in zip(models, s.agents, strict=True)]
     theta0 = initial_theta([m.C @ x for m, x in zip(models, states, strict=True)],
                            [a.weight for a in s.agents], theta_set)
-    agents = [_make_agent(s, i, m, a, theta0, theta_set, solver_settings)
+    by_kind = dict(settings_by_kind or {})
+    unknown = sorted(set(by_kind) - {m.kind for m in models})
+    if unknown:
+        raise bad_value("settings_by_kind", unknown[0],
+                        f"one of the scenario's vehicle kinds "
+                        f"({', '.join(sorted({m.kind for m in models}))})")
+    agents = [_make_agent(s, i, m, a, theta0, theta_set,
+                          {**(solver_settings or {}), **by_kind.get(m.kind, {})})
               for i, (m, a) in enumerate(zip(models, s.agents, strict=True))]
     loop = _Loop(s, models, agents, states, theta0, Channel(len(agents), s.network))
     out = Path(out_dir) if out_dir is not None else None
@@ -417,6 +431,7 @@ def summarize(s: Scenario, arrays: dict[str, np.ndarray], models: list[Model],
         x_final = arrays[f"agent{i}_x"][-1]
         agent_rows.append({
             "kind": m.kind, "final_output": (m.C @ x_final).tolist(),
+            "solver_settings": _jsonable(agent.mpc.backend.settings),
             "alpha_bar": agent.alpha_bar, "alpha_final": float(arrays[f"agent{i}_alpha"][-1]),
             "alpha_max": float(np.max(arrays[f"agent{i}_alpha"])),
             "alpha_exceeds_steps": int(np.sum(arrays[f"agent{i}_alpha_exceeds"])),
@@ -474,6 +489,12 @@ def summarize(s: Scenario, arrays: dict[str, np.ndarray], models: list[Model],
     }
     summary["failure_reason"] = failure_reason(summary)
     return summary
+
+
+def _jsonable(settings: Mapping[str, Any]) -> dict[str, Any]:
+    """The backend's effective settings, as JSON values (anything else as its ``repr``)."""
+    plain = (bool, int, float, str, type(None))
+    return {str(k): v if isinstance(v, plain) else repr(v) for k, v in settings.items()}
 
 
 def _progress_bar(total: int, name: str) -> Any:

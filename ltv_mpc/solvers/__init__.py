@@ -8,7 +8,8 @@ from ltv_mpc.solvers.base import (
     backend_info,
     known_backends,
     make_backend,
+    vehicle_settings,
 )
 
 __all__ = ["Backend", "SolveResult", "SolveStatus", "available_backends", "backend_info",
-           "known_backends", "make_backend"]
+           "known_backends", "make_backend", "vehicle_settings"]

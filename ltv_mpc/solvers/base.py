@@ -14,7 +14,7 @@ from __future__ import annotations
 import enum
 import importlib.util
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from ltv_mpc.errors import SolverNotFound
@@ -86,11 +86,16 @@ def checked(status: SolveStatus, x: FloatArray | None) -> SolveStatus:
 
 
 class Backend(Protocol):
-    """Protocol of a QP backend."""
+    """Protocol of a QP backend.
+
+    ``settings`` are the solver's effective settings (its defaults, the vehicle's tuned
+    settings, then the caller's), recorded with every run.
+    """
 
     name: str
     conic: bool
     warm_startable: bool
+    settings: dict[str, Any]
 
     def setup(self, problem: QPProblem) -> None: ...
 
@@ -103,13 +108,18 @@ class Backend(Protocol):
 
 @dataclass(frozen=True)
 class BackendInfo:
-    """Registry entry: how to build a backend and which extra installs it."""
+    """Registry entry: how to build a backend and which extra installs it.
+
+    ``vehicle_settings`` maps a model's ``kind`` to settings tuned for that vehicle's QP; they
+    replace the backend's defaults for that vehicle, and the caller's settings override both.
+    """
 
     name: str
     factory: Callable[[str, Mapping[str, Any]], Backend]
     module: str
     extra: str
     conic: bool
+    vehicle_settings: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
 
 
 _REGISTRY: dict[str, BackendInfo] = {}
@@ -178,7 +188,19 @@ def backend_info(name: str) -> BackendInfo:
     return info
 
 
-def make_backend(name: str, settings: Mapping[str, Any] | None = None) -> Backend:
-    """Build the backend ``name`` with solver-specific ``settings``."""
+def vehicle_settings(name: str, kind: str | None) -> dict[str, Any]:
+    """The settings of backend ``name`` tuned for the vehicle ``kind`` (empty if none)."""
+    if kind is None:
+        return {}
+    return dict(backend_info(name).vehicle_settings.get(kind, {}))
+
+
+def make_backend(name: str, settings: Mapping[str, Any] | None = None, *,
+                 kind: str | None = None) -> Backend:
+    """Build the backend ``name`` with solver-specific ``settings``.
+
+    ``kind`` (a model's ``kind``) selects the settings tuned for that vehicle, if the backend
+    has any; ``settings`` override them.
+    """
     info = backend_info(name)
-    return info.factory(name, dict(settings or {}))
+    return info.factory(name, {**vehicle_settings(name, kind), **(settings or {})})

@@ -31,6 +31,16 @@ DEFAULT_SETTINGS: dict[str, Any] = {
     "verbose": False,
 }
 
+#: Settings tuned per vehicle on its own closed loops (see README, "OSQP settings"); they replace
+#: :data:`DEFAULT_SETTINGS` for the MPC of a model of that ``kind``. The quadcopter keeps the
+#: defaults: its worst steps (the gust of ``wind``) need ``scaling=1``. The boat's worst step
+#: stays far below a millisecond with every candidate, so it takes the settings with the fastest
+#: median step: no re-equilibration at each matrix update, and a termination check at every
+#: iteration (most of its steps then stop after one iteration instead of two).
+VEHICLE_SETTINGS: dict[str, dict[str, Any]] = {
+    "boat": {"scaling": 0, "check_termination": 1},
+}
+
 #: OSQP's infinity: bounds beyond it are clipped to it, as ``osqp.OSQP.update`` does.
 OSQP_INFTY = 1e30
 
@@ -196,7 +206,8 @@ def _extension_solver(solver: osqp.OSQP) -> Any:
 def register_backend() -> None:
     """Register ``osqp`` and the benchmark's ``osqp_fresh`` (new workspace every step)."""
     register(BackendInfo(name="osqp", factory=lambda n, s: OsqpBackend(n, s), module="osqp",
-                         extra="osqp", conic=False))
+                         extra="osqp", conic=False, vehicle_settings=VEHICLE_SETTINGS))
     register(BackendInfo(name="osqp_fresh",
                          factory=lambda n, s: OsqpBackend(n, s, fresh_every_step=True),
-                         module="osqp", extra="osqp", conic=False))
+                         module="osqp", extra="osqp", conic=False,
+                         vehicle_settings=VEHICLE_SETTINGS))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from benchmarks.core_loop import run_interleaved
 from ltv_mpc import Boat, Quadcopter
@@ -28,3 +29,19 @@ def test_interleaved_repeats_are_identical_runs_and_statistics_are_consistent():
             assert 0.0 < in_solver <= r["solve"]["p99"]
         else:
             assert np.isnan(in_solver)
+
+
+def test_generic_label_sets_the_tuned_keys_back_to_the_backend_defaults():
+    from benchmarks.core_loop import backend_settings
+    from ltv_mpc import ConfigError
+    from ltv_mpc.solvers.osqp_ import DEFAULT_SETTINGS, VEHICLE_SETTINGS
+
+    assert backend_settings("osqp", "boat") == ("osqp", {})
+    solver, generic = backend_settings("osqp@generic", "boat")
+    assert solver == "osqp" and set(generic) == set(VEHICLE_SETTINGS["boat"])
+    assert all(generic[k] == DEFAULT_SETTINGS[k] for k in generic)
+    assert backend_settings("osqp@generic", "quadcopter") == ("osqp", {})
+    records = run_interleaved([Boat()], ["osqp", "osqp@generic"], steps=6)
+    assert [r["backend"] for r in records] == ["osqp", "osqp@generic"]
+    with pytest.raises(ConfigError, match="backends"):
+        backend_settings("osqp@fast", "boat")

@@ -67,8 +67,10 @@ def test_unknown_and_missing_solvers_are_clear_errors(quad_setup):
         MPC(model, horizon=3.0, dt=0.1, Q=Q, R=R, terminal="box", **extra)
 
 
-def closed_loop(model, Q, R, extra, x0, theta, seconds, solver="osqp", terminal="ellipsoid"):
-    mpc = MPC(model, horizon=3.0, dt=0.1, Q=Q, R=R, solver=solver, terminal=terminal, **extra)
+def closed_loop(model, Q, R, extra, x0, theta, seconds, solver="osqp", terminal="ellipsoid",
+                solver_settings=None):
+    mpc = MPC(model, horizon=3.0, dt=0.1, Q=Q, R=R, solver=solver, terminal=terminal,
+              solver_settings=solver_settings, **extra)
     x = x0.copy()
     X, U, plans = [x], [], []
     for _ in range(round(seconds / 0.1)):
@@ -103,6 +105,46 @@ def test_closed_loop_quadcopter_and_boat_reach_the_target(quad_setup, boat_setup
         assert_constraints(model, X, U)
         assert not any(p.fallback for p in plans)
         assert max(p.prediction_gap for p in plans[reached[0]:]) < 1e-2
+
+
+def test_boat_runs_its_tuned_osqp_settings_and_they_leave_the_closed_loop_unchanged(
+        quad_setup, boat_setup):
+    """The boat's OSQP defaults are its tuned settings (the caller's override them, the
+    quadcopter keeps the generic ones), and its closed loop with them is the closed loop with
+    the generic settings to within OSQP's tolerances: same trajectory to millimetres, same cost
+    to 0.1 %, every constraint held."""
+    from ltv_mpc.solvers.osqp_ import DEFAULT_SETTINGS, VEHICLE_SETTINGS
+
+    model, Q, R, extra = boat_setup
+    tuned = VEHICLE_SETTINGS["boat"]
+    assert tuned and all(DEFAULT_SETTINGS[k] != v for k, v in tuned.items())
+    assert MPC(model, horizon=3.0, dt=0.1, Q=Q, R=R, **extra).backend.settings == {
+        **DEFAULT_SETTINGS, **tuned}
+    mine = MPC(model, horizon=3.0, dt=0.1, Q=Q, R=R, solver_settings={"scaling": 1}, **extra)
+    assert mine.backend.settings == {**DEFAULT_SETTINGS, **tuned, "scaling": 1}
+    qm, qQ, qR, qextra = quad_setup
+    assert MPC(qm, horizon=3.0, dt=0.1, Q=qQ, R=qR, **qextra).backend.settings == DEFAULT_SETTINGS
+
+    x0 = np.zeros(model.nx)
+    x0[:2] = [-3.0, -1.5]
+    theta = np.zeros(3)
+    generic = {k: DEFAULT_SETTINGS[k] for k in tuned}
+    runs = {name: closed_loop(model, Q, R, extra, x0, theta, 8.0, solver_settings=settings)
+            for name, settings in (("tuned", None), ("generic", generic))}
+    iterations = {name: sum(p.iterations for p in plans) for name, (_, _, plans) in runs.items()}
+    assert iterations["tuned"] != iterations["generic"]  # the settings did change the solver
+    x_bar, u_bar = model.steady_state(theta)
+
+    def cost(X, U):
+        dX, dU = X[:-1] - x_bar, U - u_bar
+        return 0.1 * float(np.einsum("ki,ij,kj->", dX, Q, dX) + np.einsum("ki,ij,kj->", dU, R, dU))
+
+    (Xt, Ut, pt), (Xg, Ug, _) = runs["tuned"], runs["generic"]
+    assert np.max(np.abs(Xt[:, :2] - Xg[:, :2])) < 5e-3
+    assert abs(cost(Xt, Ut) - cost(Xg, Ug)) <= 1e-3 * cost(Xg, Ug)
+    assert_constraints(model, Xt, Ut)
+    assert not any(p.fallback for p in pt)
+    assert np.linalg.norm(Xt[-1] @ model.C.T - theta) < 0.1
 
 
 def test_cold_start_converges(quad_setup):

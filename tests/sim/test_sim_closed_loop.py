@@ -132,3 +132,23 @@ def test_solver_settings_reach_every_agent():
     assert run_scenario(short).summary["fallback_steps"] == 0
     with pytest.raises(ConfigError, match="solver_settings"):
         run_scenario(short, solver_settings={"not_an_osqp_setting": 1})
+
+
+def test_settings_by_kind_reach_only_that_vehicle_and_are_recorded():
+    """Per-kind settings configure the agents of that kind only, over ``solver_settings`` and
+    the vehicle's tuned defaults; the summary records each agent's effective settings."""
+    from ltv_mpc import ConfigError
+    from ltv_mpc.solvers.osqp_ import DEFAULT_SETTINGS, VEHICLE_SETTINGS
+
+    short = builtin("nominal").replace(duration=0.3)
+    # the boat's QPs capped at one iteration stay unsolved; the quadcopter's are untouched
+    r = run_scenario(short, solver_settings={"eps_rel": 2e-3},
+                     settings_by_kind={"boat": {"max_iter": 1}})
+    quad, boat = r.summary["agents"]
+    assert (quad["kind"], boat["kind"]) == ("quadcopter", "boat")
+    assert boat["fallback_steps"] > 0 and quad["fallback_steps"] == 0
+    assert quad["solver_settings"] == {**DEFAULT_SETTINGS, "eps_rel": 2e-3}
+    assert boat["solver_settings"] == {**DEFAULT_SETTINGS, **VEHICLE_SETTINGS["boat"],
+                                       "eps_rel": 2e-3, "max_iter": 1}
+    with pytest.raises(ConfigError, match=r"settings_by_kind.*'submarine'.*boat, quadcopter"):
+        run_scenario(short, settings_by_kind={"submarine": {}})
