@@ -14,9 +14,12 @@ vehicle only; theta renegotiated during the gust). It prints the median and p99 
 whole ``MPC.solve`` call; the agent's step in the scenario), the median, maximum and total ADMM
 iterations of the vehicle, the closed-loop cost (eq. 5 on the actual trajectory) and the final
 distance to theta (the loops), the theta updates and the landing offset (the scenario).
-``"options"`` applies to the loops only. Candidates run in turn, ``--repeats`` times each,
-interleaved, so the machine's drifts hit them alike; compare a candidate's iterations and cost
-to the default's, and its times only to those of the same round.
+``"options"`` applies to the loops only. In each loop the candidates' controllers advance in
+lockstep (one step of each in turn), so the machine's drifts hit them alike; the scenario runs
+candidate after candidate. With ``--repeats R`` everything runs R rounds, and the loops' times
+are also given as the per-step minimum over the rounds (the machine's noise removed). Compare a
+candidate's iterations and cost to the default's, and its times only to those of the same
+round (or to the per-step minima).
 
 Usage::
 
@@ -39,27 +42,38 @@ from ltv_mpc.discretize import rollout
 from ltv_mpc.solvers import vehicle_settings
 
 
-def _loop(mpc: MPC, x0: np.ndarray, theta: np.ndarray, steps: int) -> dict[str, Any]:
-    model = mpc.model
-    x = np.asarray(x0, dtype=float)
-    X, U, times, iters = [x], [], [], []
+def _lockstep(mpcs: list[MPC], x0: np.ndarray, theta: np.ndarray,
+              steps: int) -> list[dict[str, Any]]:
+    """The same closed loop under every candidate's controller, advanced in lockstep (one step
+    of each in turn), so that the machine's drifts hit the candidates alike."""
+    model = mpcs[0].model
+    xs = [np.asarray(x0, dtype=float) for _ in mpcs]
+    X: list[list[np.ndarray]] = [[x] for x in xs]
+    U: list[list[np.ndarray]] = [[] for _ in mpcs]
+    times: list[list[float]] = [[] for _ in mpcs]
+    iters: list[list[int]] = [[] for _ in mpcs]
     for _ in range(steps):
-        t0 = time.perf_counter()
-        plan = mpc.solve(x, theta)
-        times.append(1e3 * (time.perf_counter() - t0))
-        iters.append(plan.iterations)
-        x = rollout(model, x, np.tile(plan.first_input, (10, 1)), mpc.dt / 10)[-1]
-        X.append(x)
-        U.append(plan.first_input)
-    t = np.array(times[1:])
-    it = np.array(iters[1:])
+        for i, mpc in enumerate(mpcs):
+            t0 = time.perf_counter()
+            plan = mpc.solve(xs[i], theta)
+            times[i].append(1e3 * (time.perf_counter() - t0))
+            iters[i].append(plan.iterations)
+            xs[i] = rollout(model, xs[i], np.tile(plan.first_input, (10, 1)), mpc.dt / 10)[-1]
+            X[i].append(xs[i])
+            U[i].append(plan.first_input)
     x_bar, u_bar = model.steady_state(theta)
-    Xa, Ua = np.array(X[:-1]), np.array(U)
-    cost = mpc.dt * float(np.einsum("ki,ij,kj->", Xa - x_bar, mpc.Q, Xa - x_bar)
-                          + np.einsum("ki,ij,kj->", Ua - u_bar, mpc.R, Ua - u_bar))
-    return {"median_ms": float(np.median(t)), "p99_ms": float(np.percentile(t, 99)),
-            "iterations_median": float(np.median(it)), "iterations_total": int(it.sum()),
-            "cost": cost, "final_error_m": float(np.linalg.norm(model.C @ x - model.C @ x_bar))}
+    out = []
+    for i, mpc in enumerate(mpcs):
+        t, it = np.array(times[i][1:]), np.array(iters[i][1:])
+        Xa, Ua = np.array(X[i][:-1]) - x_bar, np.array(U[i]) - u_bar
+        cost = mpc.dt * float(np.einsum("ki,ij,kj->", Xa, mpc.Q, Xa)
+                              + np.einsum("ki,ij,kj->", Ua, mpc.R, Ua))
+        out.append({"times": t, "iterations": it,
+                    "median_ms": float(np.median(t)), "p99_ms": float(np.percentile(t, 99)),
+                    "iterations_median": float(np.median(it)),
+                    "iterations_total": int(it.sum()), "cost": cost,
+                    "final_error_m": float(np.linalg.norm(model.C @ xs[i] - model.C @ x_bar))})
+    return out
 
 
 AGENTS = ("quadcopter", "boat")
@@ -111,28 +125,40 @@ def main(argv: list[str] | None = None) -> int:
     candidates = [json.loads(c) for c in args.candidates]
     print(f"# {args.agent}: candidates over its defaults, DEFAULT_SETTINGS updated with "
           f"{json.dumps(vehicle_settings('osqp', args.agent))}", flush=True)
+    rounds: dict[tuple[str, int], list[dict[str, Any]]] = {}
     for rnd in range(args.repeats):
-        for cand in candidates:
-            settings = {k: v for k, v in cand.items() if k != "options"}
-            for name, model, x0, theta, steps, (Q, R) in loops(args.agent):
-                mpc = MPC(model, horizon=3.0, dt=0.1, Q=Q, R=R, solver="osqp",
-                          solver_settings=settings, options=cand.get("options"))
-                r = _loop(mpc, x0, theta, steps)
+        for name, model, x0, theta, steps, (Q, R) in loops(args.agent):
+            mpcs = [MPC(model, horizon=3.0, dt=0.1, Q=Q, R=R, solver="osqp",
+                        solver_settings={k: v for k, v in c.items() if k != "options"},
+                        options=c.get("options")) for c in candidates]
+            for j, (cand, r) in enumerate(zip(candidates, _lockstep(mpcs, x0, theta, steps),
+                                              strict=True)):
+                rounds.setdefault((name, j), []).append(r)
                 print(f"round {rnd} {json.dumps(cand):48s} {name:10s} "
                       f"median {r['median_ms']:.3f} ms  p99 {r['p99_ms']:.2f} ms  "
-                      f"iterations {r['iterations_median']:.0f} (total {r['iterations_total']})  "
-                      f"cost {r['cost']:.3f}  final {r['final_error_m']:.1e} m", flush=True)
+                      f"iterations {r['iterations_median']:.0f} (total "
+                      f"{r['iterations_total']})  cost {r['cost']:.3f}  "
+                      f"final {r['final_error_m']:.1e} m", flush=True)
+        for cand in candidates:
             if "options" in cand:  # the scenario builds its own controllers: not applied
                 print(f"round {rnd} {json.dumps(cand):48s} {'wind':10s} "
                       "skipped (\"options\" apply to the loops only)", flush=True)
                 continue
-            w = _wind(settings, args.agent)
+            w = _wind({k: v for k, v in cand.items() if k != "options"}, args.agent)
             print(f"round {rnd} {json.dumps(cand):48s} {'wind':10s} "
                   f"median {w['median_ms']:.3f} ms  p99 {w['p99_ms']:.2f} ms  "
                   f"max {w['max_ms']:.2f} ms  iterations {w['iterations_median']:.0f} "
                   f"(max {w['iterations_max']}, total {w['iterations_total']})  "
                   f"updates {w['theta_updates']}  landed {w['landed']}  "
                   f"offset {w['offset_m']:.3f} m", flush=True)
+    if args.repeats > 1:
+        for (name, j), runs in rounds.items():
+            if not all(np.array_equal(r["iterations"], runs[0]["iterations"]) for r in runs):
+                continue  # not the same run in every round: no per-step minimum
+            least = np.min(np.stack([r["times"] for r in runs]), axis=0)
+            print(f"min of {len(runs)} rounds {json.dumps(candidates[j]):40s} {name:10s} "
+                  f"median {np.median(least):.3f} ms  p99 {np.percentile(least, 99):.2f} ms",
+                  flush=True)
     return 0
 
 
