@@ -76,13 +76,20 @@ def backend_settings(label: str, kind: str) -> tuple[str, dict[str, Any]]:
     if not variant:
         return solver, {}
     generic = make_backend(solver).settings
-    return solver, {k: generic[k] for k in vehicle_settings(solver, kind) if k in generic}
+    tuned = vehicle_settings(solver, kind)
+    missing = sorted(set(tuned) - set(generic))
+    if missing:  # the tuned value would stay: "generic" would not be generic
+        raise bad_value("backends", label,
+                        f"a backend whose defaults set every tuned key (no default for "
+                        f"{', '.join(missing)})")
+    return solver, {k: generic[k] for k in tuned}
 
 
 def _lockstep(models: list[Any], backend: str, steps: int,
               ) -> list[tuple[np.ndarray, int | None, float]]:
     """The closed loops of several agents advanced in turn, step by step, so that every agent
-    sees the same state of the machine (the ratios between them are then not hit by its drifts).
+    sees the same state of the machine (the ratios between them are then not hit by its drifts);
+    the order rotates from step to step, so that none always runs first (or last).
 
     Per agent: rows (linearize, assemble, solve, step, in_solver, iterations, fallback) per
     step, the step at which the output is within 0.1 m of theta (``None`` if never), and the
@@ -101,8 +108,10 @@ def _lockstep(models: list[Any], backend: str, steps: int,
         targets.append(model.C @ model.H_x @ THETA)
     rows: list[list[tuple[float, ...]]] = [[] for _ in models]
     reached: list[int | None] = [None for _ in models]
+    n = len(models)
     for k in range(steps):
-        for i, (model, mpc) in enumerate(zip(models, mpcs, strict=True)):
+        for i in [(k + j) % n for j in range(n)]:  # the order rotates: no agent always first
+            model, mpc = models[i], mpcs[i]
             plan = mpc.solve(xs[i], THETA)
             t = plan.timing
             rows[i].append((t["linearize"], t["assemble"], t["solve"],

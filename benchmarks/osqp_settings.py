@@ -45,15 +45,18 @@ from ltv_mpc.solvers import vehicle_settings
 def _lockstep(mpcs: list[MPC], x0: np.ndarray, theta: np.ndarray,
               steps: int) -> list[dict[str, Any]]:
     """The same closed loop under every candidate's controller, advanced in lockstep (one step
-    of each in turn), so that the machine's drifts hit the candidates alike."""
+    of each in turn, the order rotating from step to step), so that the machine's drifts and
+    the position in the round hit the candidates alike."""
     model = mpcs[0].model
     xs = [np.asarray(x0, dtype=float) for _ in mpcs]
     X: list[list[np.ndarray]] = [[x] for x in xs]
     U: list[list[np.ndarray]] = [[] for _ in mpcs]
     times: list[list[float]] = [[] for _ in mpcs]
     iters: list[list[int]] = [[] for _ in mpcs]
-    for _ in range(steps):
-        for i, mpc in enumerate(mpcs):
+    n = len(mpcs)
+    for k in range(steps):
+        for i in [(k + j) % n for j in range(n)]:  # the order rotates: none always first
+            mpc = mpcs[i]
             t0 = time.perf_counter()
             plan = mpc.solve(xs[i], theta)
             times[i].append(1e3 * (time.perf_counter() - t0))
@@ -154,7 +157,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.repeats > 1:
         for (name, j), runs in rounds.items():
             if not all(np.array_equal(r["iterations"], runs[0]["iterations"]) for r in runs):
-                continue  # not the same run in every round: no per-step minimum
+                print(f"min of {len(runs)} rounds {json.dumps(candidates[j]):40s} {name:10s} "
+                      "skipped (the rounds made different iterations: not the same run)",
+                      flush=True)
+                continue
             least = np.min(np.stack([r["times"] for r in runs]), axis=0)
             print(f"min of {len(runs)} rounds {json.dumps(candidates[j]):40s} {name:10s} "
                   f"median {np.median(least):.3f} ms  p99 {np.percentile(least, 99):.2f} ms",

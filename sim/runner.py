@@ -148,7 +148,9 @@ def run_scenario(scenario: Scenario, *, solver: str | None = None, terminal: str
         :func:`ltv_mpc.solvers.vehicle_settings`).
     settings_by_kind
         Backend settings per vehicle kind (``{"boat": {...}}``), applied over
-        ``solver_settings`` to the agents of that kind only.
+        ``solver_settings`` to the agents of that kind only. Neither is part of the scenario
+        (``scenario.toml`` does not carry them): ``summary.json`` records each agent's
+        effective settings under ``agents[i]["solver_settings"]``.
 
     Returns
     -------
@@ -172,11 +174,16 @@ def run_scenario(scenario: Scenario, *, solver: str | None = None, terminal: str
     theta0 = initial_theta([m.C @ x for m, x in zip(models, states, strict=True)],
                            [a.weight for a in s.agents], theta_set)
     by_kind = dict(settings_by_kind or {})
-    unknown = sorted(set(by_kind) - {m.kind for m in models})
-    if unknown:
-        raise bad_value("settings_by_kind", unknown[0],
-                        f"one of the scenario's vehicle kinds "
-                        f"({', '.join(sorted({m.kind for m in models}))})")
+    kinds = sorted({m.kind for m in models})
+    for kind, settings in by_kind.items():
+        if kind not in kinds:
+            raise bad_value("settings_by_kind", kind,
+                            f"one of the scenario's vehicle kinds ({', '.join(kinds)})")
+        if not isinstance(settings, Mapping):
+            raise bad_value(f"settings_by_kind[{kind!r}]", settings,
+                            "a mapping of solver settings")
+    if solver_settings is not None and not isinstance(solver_settings, Mapping):
+        raise bad_value("solver_settings", solver_settings, "a mapping of solver settings")
     agents = [_make_agent(s, i, m, a, theta0, theta_set,
                           {**(solver_settings or {}), **by_kind.get(m.kind, {})})
               for i, (m, a) in enumerate(zip(models, s.agents, strict=True))]
@@ -431,7 +438,7 @@ def summarize(s: Scenario, arrays: dict[str, np.ndarray], models: list[Model],
         x_final = arrays[f"agent{i}_x"][-1]
         agent_rows.append({
             "kind": m.kind, "final_output": (m.C @ x_final).tolist(),
-            "solver_settings": _jsonable(agent.mpc.backend.settings),
+            "solver_settings": _settings_record(agent.mpc.backend),
             "alpha_bar": agent.alpha_bar, "alpha_final": float(arrays[f"agent{i}_alpha"][-1]),
             "alpha_max": float(np.max(arrays[f"agent{i}_alpha"])),
             "alpha_exceeds_steps": int(np.sum(arrays[f"agent{i}_alpha_exceeds"])),
@@ -491,10 +498,20 @@ def summarize(s: Scenario, arrays: dict[str, np.ndarray], models: list[Model],
     return summary
 
 
-def _jsonable(settings: Mapping[str, Any]) -> dict[str, Any]:
-    """The backend's effective settings, as JSON values (anything else as its ``repr``)."""
+def _settings_record(backend: Any) -> dict[str, Any] | None:
+    """The backend's effective settings as JSON values: numpy scalars as Python numbers, any
+    other non-JSON value as its ``repr``; ``None`` for a backend that does not expose them."""
+    settings = getattr(backend, "settings", None)
+    if not isinstance(settings, Mapping):
+        return None
     plain = (bool, int, float, str, type(None))
-    return {str(k): v if isinstance(v, plain) else repr(v) for k, v in settings.items()}
+
+    def value(v: Any) -> Any:
+        if isinstance(v, np.generic):
+            v = v.item()
+        return v if isinstance(v, plain) else repr(v)
+
+    return {str(k): value(v) for k, v in settings.items()}
 
 
 def _progress_bar(total: int, name: str) -> Any:

@@ -55,7 +55,10 @@ class NormConstraint:
 class Model:
     """Base of the vehicle models: ``xdot = f(x, u) + w``, ``y = C x``.
 
-    Subclasses set the class attributes below and the parameter fields.
+    Subclasses set the class attributes below and the parameter fields. ``kind`` names the
+    vehicle; solver backends key their per-vehicle tuned settings on it
+    (:func:`ltv_mpc.solvers.vehicle_settings`), so a subclass that keeps ``kind = "boat"`` also
+    gets the boat's tuning, and a new kind gets the backend's generic defaults.
     """
 
     kind: ClassVar[str]

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import enum
 import importlib.util
+import logging
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -21,6 +22,8 @@ from ltv_mpc.errors import SolverNotFound
 from ltv_mpc.models.base import FloatArray
 from ltv_mpc.qp.assemble import QPProblem
 from ltv_mpc.qp.fused import all_finite
+
+logger = logging.getLogger(__name__)
 
 
 class SolveStatus(enum.Enum):
@@ -89,7 +92,8 @@ class Backend(Protocol):
     """Protocol of a QP backend.
 
     ``settings`` are the solver's effective settings (its defaults, the vehicle's tuned
-    settings, then the caller's), recorded with every run.
+    settings, then the caller's), recorded with every run. A qpsolvers backend has no defaults
+    of its own here: its ``settings`` are the keyword arguments it passes to the solver.
     """
 
     name: str
@@ -111,7 +115,9 @@ class BackendInfo:
     """Registry entry: how to build a backend and which extra installs it.
 
     ``vehicle_settings`` maps a model's ``kind`` to settings tuned for that vehicle's QP; they
-    replace the backend's defaults for that vehicle, and the caller's settings override both.
+    override the backend's defaults key by key for that vehicle, and the caller's settings
+    override both. The backend built by ``factory`` must expose its effective settings as
+    ``settings`` (see :class:`Backend`).
     """
 
     name: str
@@ -189,18 +195,59 @@ def backend_info(name: str) -> BackendInfo:
 
 
 def vehicle_settings(name: str, kind: str | None) -> dict[str, Any]:
-    """The settings of backend ``name`` tuned for the vehicle ``kind`` (empty if none)."""
+    """The settings of backend ``name`` tuned for a vehicle.
+
+    Parameters
+    ----------
+    name
+        Backend name, as for ``MPC(solver=...)``.
+    kind
+        The model's ``kind`` (``"quadcopter"``, ``"boat"``, ...); ``None`` for none.
+
+    Returns
+    -------
+    dict
+        A new dict of the settings that override the backend's defaults for that vehicle;
+        empty when the backend has none for it (a custom model's kind, for instance).
+
+    Raises
+    ------
+    SolverNotFound
+        If ``name`` is unknown or its package is not installed.
+    """
+    info = backend_info(name)
     if kind is None:
         return {}
-    return dict(backend_info(name).vehicle_settings.get(kind, {}))
+    return dict(info.vehicle_settings.get(kind, {}))
 
 
 def make_backend(name: str, settings: Mapping[str, Any] | None = None, *,
                  kind: str | None = None) -> Backend:
-    """Build the backend ``name`` with solver-specific ``settings``.
+    """Build the backend ``name``.
 
-    ``kind`` (a model's ``kind``) selects the settings tuned for that vehicle, if the backend
-    has any; ``settings`` override them.
+    Parameters
+    ----------
+    name
+        Backend name, as for ``MPC(solver=...)``.
+    settings
+        Solver settings; they override, key by key, the vehicle's tuned settings, which
+        override the backend's defaults.
+    kind
+        The model's ``kind``, which selects the vehicle's tuned settings (none if ``None``).
+
+    Returns
+    -------
+    Backend
+        Not set up yet; its ``settings`` are the effective ones.
+
+    Raises
+    ------
+    SolverNotFound
+        If ``name`` is unknown or its package is not installed.
     """
     info = backend_info(name)
-    return info.factory(name, {**vehicle_settings(name, kind), **(settings or {})})
+    merged = {**vehicle_settings(name, kind), **(settings or {})}
+    if kind is not None and info.vehicle_settings.get(kind):
+        logger.debug("%s for %s: tuned settings %s, caller's %s", name, kind,
+                     dict(info.vehicle_settings[kind]), dict(settings or {}))
+    return info.factory(name, merged)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping
+from types import MappingProxyType
 from typing import Any
 
 import numpy as np
@@ -31,15 +32,17 @@ DEFAULT_SETTINGS: dict[str, Any] = {
     "verbose": False,
 }
 
-#: Settings tuned per vehicle on its own closed loops (see README, "OSQP settings"); they replace
-#: :data:`DEFAULT_SETTINGS` for the MPC of a model of that ``kind``. The quadcopter keeps the
-#: defaults: its worst steps (the gust of ``wind``) need ``scaling=1``. The boat's worst step
-#: stays far below a millisecond with every candidate, so it takes the settings with the fastest
+#: Settings tuned per vehicle on its own closed loops (see README, "OSQP settings"), keyed by
+#: the model's ``kind``: for the MPC of such a model they override :data:`DEFAULT_SETTINGS` key by
+#: key (a model of another kind runs the defaults). The quadcopter keeps the defaults: its worst
+#: steps (7.8-9.1 ms in the gust of ``wind``) are the loop's real-time budget and need
+#: ``scaling=1``, which halves their iterations. The boat's worst steps stay near a millisecond
+#: (at most 1.4 ms in ``wind`` with every candidate), so it takes the settings with the fastest
 #: median step: no re-equilibration at each matrix update, and a termination check at every
-#: iteration (most of its steps then stop after one iteration instead of two).
-VEHICLE_SETTINGS: dict[str, dict[str, Any]] = {
-    "boat": {"scaling": 0, "check_termination": 1},
-}
+#: iteration (most of its steps then stop after one iteration instead of two). Read-only.
+VEHICLE_SETTINGS: Mapping[str, Mapping[str, Any]] = MappingProxyType({
+    "boat": MappingProxyType({"scaling": 0, "check_termination": 1}),
+})
 
 #: OSQP's infinity: bounds beyond it are clipped to it, as ``osqp.OSQP.update`` does.
 OSQP_INFTY = 1e30

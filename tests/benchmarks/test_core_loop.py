@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from benchmarks.core_loop import run_interleaved
+from benchmarks.core_loop import _lockstep, run_interleaved
 from ltv_mpc import Boat, Quadcopter
 
 
@@ -41,7 +41,21 @@ def test_generic_label_sets_the_tuned_keys_back_to_the_backend_defaults():
     assert solver == "osqp" and set(generic) == set(VEHICLE_SETTINGS["boat"])
     assert all(generic[k] == DEFAULT_SETTINGS[k] for k in generic)
     assert backend_settings("osqp@generic", "quadcopter") == ("osqp", {})
+    # the two labels run different solver settings on the same closed loop: other iterations
+    (tuned, *_), = _lockstep([Boat()], "osqp", 40)
+    (generic_rows, *_), = _lockstep([Boat()], "osqp@generic", 40)
+    assert not np.array_equal(tuned[:, 5], generic_rows[:, 5])
     records = run_interleaved([Boat()], ["osqp", "osqp@generic"], steps=6)
     assert [r["backend"] for r in records] == ["osqp", "osqp@generic"]
     with pytest.raises(ConfigError, match="backends"):
         backend_settings("osqp@fast", "boat")
+
+
+def test_lockstep_leaves_each_agents_loop_unchanged():
+    """Each agent's loop is the same whether it runs alone or in lockstep with another (whose
+    turn comes first on alternate steps): the controllers share nothing."""
+    (quad_alone, *_), = _lockstep([Quadcopter()], "osqp", 8)
+    (boat_alone, *_), = _lockstep([Boat()], "osqp", 8)
+    (quad, *_), (boat, *_) = _lockstep([Quadcopter(), Boat()], "osqp", 8)
+    np.testing.assert_array_equal(quad[:, 5], quad_alone[:, 5])
+    np.testing.assert_array_equal(boat[:, 5], boat_alone[:, 5])

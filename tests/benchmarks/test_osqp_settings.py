@@ -35,3 +35,34 @@ def test_loops_are_those_of_the_chosen_vehicle():
             assert model.kind == agent and x0.shape == (model.nx,)
             assert np.shape(Q) == (model.nx,) and np.shape(R) == (model.nu,)
             assert steps in (40, 200), name
+
+
+def test_main_applies_candidates_to_the_chosen_agent_and_gives_min_of_rounds(
+        monkeypatch, capsys):
+    """``--agent boat``: the loops are the boat's, the scenario is asked for the boat with the
+    candidate's settings, and with two rounds of the same run each loop gets its per-step
+    minimum."""
+    import benchmarks.osqp_settings as tool
+
+    real_loops = tool.loops
+    seen_loops, seen_wind = [], []
+
+    def short_loops(agent="quadcopter"):
+        seen_loops.append(agent)
+        return [(name, m, x0, th, 5, w) for name, m, x0, th, _, w in real_loops(agent)]
+
+    def fake_wind(settings, agent="quadcopter"):
+        seen_wind.append((agent, settings))
+        return {"median_ms": 1.0, "p99_ms": 2.0, "max_ms": 3.0, "iterations_median": 1.0,
+                "iterations_max": 2, "iterations_total": 3, "theta_updates": 4,
+                "landed": True, "offset_m": 0.005}
+
+    monkeypatch.setattr(tool, "loops", short_loops)
+    monkeypatch.setattr(tool, "_wind", fake_wind)
+    assert tool.main(["--agent", "boat", "--repeats", "2", "{}", '{"scaling": 1}']) == 0
+    out = capsys.readouterr().out
+    assert seen_loops == ["boat", "boat"]
+    assert seen_wind == [("boat", {}), ("boat", {"scaling": 1})] * 2
+    assert '"scaling": 0' in out.splitlines()[0]  # the header names the boat's tuned defaults
+    mins = [line for line in out.splitlines() if line.startswith("min of 2 rounds")]
+    assert len(mins) == 4 and all("median" in line for line in mins), out

@@ -134,21 +134,29 @@ def test_solver_settings_reach_every_agent():
         run_scenario(short, solver_settings={"not_an_osqp_setting": 1})
 
 
-def test_settings_by_kind_reach_only_that_vehicle_and_are_recorded():
-    """Per-kind settings configure the agents of that kind only, over ``solver_settings`` and
-    the vehicle's tuned defaults; the summary records each agent's effective settings."""
+def test_settings_by_kind_reach_only_that_vehicle_and_are_recorded(tmp_path):
+    """Per-kind settings configure the agents of that kind only, over ``solver_settings``,
+    which is over the vehicle's tuned defaults; ``summary.json`` records each agent's effective
+    settings, numbers as numbers."""
     from ltv_mpc import ConfigError
     from ltv_mpc.solvers.osqp_ import DEFAULT_SETTINGS, VEHICLE_SETTINGS
 
     short = builtin("nominal").replace(duration=0.3)
-    # the boat's QPs capped at one iteration stay unsolved; the quadcopter's are untouched
-    r = run_scenario(short, solver_settings={"eps_rel": 2e-3},
-                     settings_by_kind={"boat": {"max_iter": 1}})
+    # an iteration cap of 1 for everyone, lifted again for the boat (a key of both levels),
+    # whose tuned scaling is also overridden: only the quadcopter's QPs stay unsolved
+    r = run_scenario(short, out_dir=tmp_path, solver_settings={"max_iter": 1},
+                     settings_by_kind={"boat": {"max_iter": np.int64(4000), "scaling": 1}})
     quad, boat = r.summary["agents"]
     assert (quad["kind"], boat["kind"]) == ("quadcopter", "boat")
-    assert boat["fallback_steps"] > 0 and quad["fallback_steps"] == 0
-    assert quad["solver_settings"] == {**DEFAULT_SETTINGS, "eps_rel": 2e-3}
+    assert quad["fallback_steps"] > 0 and boat["fallback_steps"] == 0
+    assert quad["solver_settings"] == {**DEFAULT_SETTINGS, "max_iter": 1}
     assert boat["solver_settings"] == {**DEFAULT_SETTINGS, **VEHICLE_SETTINGS["boat"],
-                                       "eps_rel": 2e-3, "max_iter": 1}
+                                       "max_iter": 4000, "scaling": 1}
+    saved = load_run(tmp_path).summary["agents"]
+    assert [a["solver_settings"] for a in saved] == [quad["solver_settings"],
+                                                    boat["solver_settings"]]
+    assert type(saved[1]["solver_settings"]["max_iter"]) is int
     with pytest.raises(ConfigError, match=r"settings_by_kind.*'submarine'.*boat, quadcopter"):
         run_scenario(short, settings_by_kind={"submarine": {}})
+    with pytest.raises(ConfigError, match=r"settings_by_kind\['boat'\].*a mapping"):
+        run_scenario(short, settings_by_kind={"boat": 3})
