@@ -3,21 +3,22 @@
 Runs the closed loop of the core-engine tests on the nonlinear plant (RK4 substeps of 10 ms):
 the quadcopter from rest at [4, 2, 5] and the boat from [-3, -1.5], both to theta = [0, 0, 0],
 for ``--steps`` samples (default 200, the 20 s of the test), per backend, the two vehicles in
-lockstep (one step of each in turn, so that their ratio is measured under the same machine
-state). It prints median and p99 of the per-step time split into linearize / assemble / solve
-(``step`` is their sum; ``in_solver`` is the part of ``solve`` the solver's own timer counts,
-OSQP's ``run_time``: its data update with the KKT refactorization, and the solve), over the
-whole loop and over the approach alone (until the output is
-within 0.1 m of theta; after that the vehicle holds its position and most steps take one or two
-ADMM iterations). The ``osqp_fresh`` backend sets OSQP up afresh at every step: the naive path,
-the in-run reference. Each vehicle runs with the backend's defaults for it (OSQP has settings
-tuned for the boat, :data:`ltv_mpc.solvers.osqp_.VEHICLE_SETTINGS`); ``osqp@generic`` runs
-OSQP with its generic defaults for both vehicles, so the boat/quadcopter ratio is printed for
-the same settings too. The first (cold-start) step is excluded from the statistics and reported
-apart. Each loop runs ``--repeats`` times from scratch, the backends interleaved (every backend
-once per round); the statistics pool the repeats, and,
-the loop being deterministic, the per-step minimum over the repeats gives the same figures with
-the machine's noise (other processes, frequency changes) removed.
+lockstep (one step of each in turn, the order alternating, so that their ratio is measured
+under the same machine state). It prints median and p99 of the per-step time split into
+linearize / assemble / solve (``step`` is their sum; ``in_solver`` is the part of ``solve`` the
+solver's own timer counts, OSQP's ``run_time``: its data update with the KKT refactorization,
+and the solve), over the whole loop and over the approach alone (until the output is within
+0.1 m of theta; after that the vehicle holds its position and most steps take one or two ADMM
+iterations). The ``osqp_fresh`` backend sets OSQP up afresh at every step: the naive path, the
+in-run reference. Each vehicle runs with the backend's defaults for it (OSQP has settings tuned
+for the boat, :data:`ltv_mpc.solvers.osqp_.VEHICLE_SETTINGS`); ``osqp@generic`` runs OSQP with
+its generic defaults for both vehicles, so the boat/quadcopter ratio is printed for the same
+settings too. The first (cold-start) step is excluded from the statistics and reported apart.
+Each loop runs ``--repeats`` times from scratch, the backends interleaved (every backend once
+per round); the statistics pool the repeats, and, the loop being deterministic, the per-step
+minimum over the repeats gives the same figures with the machine's noise (other processes,
+frequency changes) removed. Pooled medians of different backends also depend on their place in
+the round; compare backends by the per-step minimum.
 
 Usage::
 

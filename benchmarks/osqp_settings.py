@@ -10,16 +10,18 @@ vehicle runs with), and runs two closed loops of it with ``solver="osqp"``:
 * the core-engine loop (:mod:`benchmarks.core_loop`: 200 steps from rest at its start to 0);
 
 and the ``wind`` scenario (Algorithm 1, both agents, the candidate applied to the chosen
-vehicle only; theta renegotiated during the gust). It prints the median and p99 step time (the
+vehicle only; theta renegotiated during the gust), plus, for a vehicle that ``wind`` does not
+disturb (the boat), ``wind-<vehicle>``: the same scenario with the gust on that vehicle instead
+(:data:`OWN_GUST`). It prints the median and p99 step time (the
 whole ``MPC.solve`` call; the agent's step in the scenario), the median, maximum and total ADMM
 iterations of the vehicle, the closed-loop cost (eq. 5 on the actual trajectory) and the final
 distance to theta (the loops), the theta updates and the landing offset (the scenario).
 ``"options"`` applies to the loops only. In each loop the candidates' controllers advance in
-lockstep (one step of each in turn), so the machine's drifts hit them alike; the scenario runs
-candidate after candidate. With ``--repeats R`` everything runs R rounds, and the loops' times
-are also given as the per-step minimum over the rounds (the machine's noise removed). Compare a
-candidate's iterations and cost to the default's, and its times only to those of the same
-round (or to the per-step minima).
+lockstep (one step of each in turn, the order rotating), so the machine's drifts hit them
+alike; the scenario runs candidate after candidate. With ``--repeats R`` everything runs R
+rounds, and the loops' times are also given as the per-step minimum over the rounds (the
+machine's noise removed). Compare a candidate's iterations and cost to the default's, and its
+times only to those of the same round (or to the per-step minima).
 
 Usage::
 
@@ -30,6 +32,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import sys
 import time
@@ -99,12 +102,36 @@ def loops(agent: str = "quadcopter") -> list[tuple[str, Any, np.ndarray, np.ndar
             ("core-loop", model, x_core, core_loop.THETA, 200, (Q, R))]
 
 
-def _wind(settings: dict[str, Any], agent: str = "quadcopter") -> dict[str, Any]:
-    """The ``wind`` scenario with these OSQP settings for ``agent``: its step statistics."""
+#: The ``wind`` scenario's gust (8 m/s^2 for 1.5 s) acts on the quadcopter. For another vehicle
+#: the tool also runs ``wind`` with a gust on that vehicle instead, scaled to its authority:
+#: 1.5 m/s^2 lateral on the boat, whose lateral force is bounded by 1 m/s^2 (it must turn to
+#: hold its course).
+OWN_GUST = {"boat": (0.0, 1.5, 0.0)}
+
+
+def scenarios(agent: str) -> list[tuple[str, Any]]:
+    """The scenarios of vehicle ``agent``: ``wind``, and ``wind`` with the gust on ``agent``
+    (named ``wind-<agent>``) when ``wind`` does not disturb it."""
+    from sim.scenario import WindSpec, load_scenario
+
+    wind = load_scenario("wind")
+    i = [a.kind for a in wind.agents].index(agent)
+    out = [("wind", wind)]
+    if all(w.agent != i for w in wind.winds):
+        own = tuple(WindSpec(agent=i, start=w.start, stop=w.stop, acceleration=OWN_GUST[agent])
+                    for w in wind.winds)
+        out.append((f"wind-{agent}", wind.replace(name=f"wind-{agent}", winds=own)))
+    return out
+
+
+def _wind(settings: dict[str, Any], agent: str = "quadcopter",
+          scenario: Any = None) -> dict[str, Any]:
+    """A scenario (default ``wind``) with these OSQP settings for ``agent``: its statistics."""
     from sim.runner import run_scenario
     from sim.scenario import load_scenario
 
-    scenario = load_scenario("wind")
+    if scenario is None:
+        scenario = load_scenario("wind")
     i = [a.kind for a in scenario.agents].index(agent)
     run = run_scenario(scenario, solver="osqp", settings_by_kind={agent: settings})
     t = np.asarray(run.arrays[f"agent{i}_timing_agent"][1:], dtype=float)
@@ -113,7 +140,8 @@ def _wind(settings: dict[str, Any], agent: str = "quadcopter") -> dict[str, Any]
             "max_ms": float(t.max()), "iterations_median": float(np.median(it)),
             "iterations_max": int(it.max()), "iterations_total": int(it.sum()),
             "theta_updates": run.summary["theta_updates"], "landed": run.summary["landed"],
-            "offset_m": float(run.summary["landing_offset_xy"])}
+            "offset_m": float("nan") if run.summary["landing_offset_xy"] is None
+            else float(run.summary["landing_offset_xy"])}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -142,13 +170,13 @@ def main(argv: list[str] | None = None) -> int:
                       f"iterations {r['iterations_median']:.0f} (total "
                       f"{r['iterations_total']})  cost {r['cost']:.3f}  "
                       f"final {r['final_error_m']:.1e} m", flush=True)
-        for cand in candidates:
+        for (sname, scenario), cand in itertools.product(scenarios(args.agent), candidates):
             if "options" in cand:  # the scenario builds its own controllers: not applied
-                print(f"round {rnd} {json.dumps(cand):48s} {'wind':10s} "
+                print(f"round {rnd} {json.dumps(cand):48s} {sname:10s} "
                       "skipped (\"options\" apply to the loops only)", flush=True)
                 continue
-            w = _wind({k: v for k, v in cand.items() if k != "options"}, args.agent)
-            print(f"round {rnd} {json.dumps(cand):48s} {'wind':10s} "
+            w = _wind({k: v for k, v in cand.items() if k != "options"}, args.agent, scenario)
+            print(f"round {rnd} {json.dumps(cand):48s} {sname:10s} "
                   f"median {w['median_ms']:.3f} ms  p99 {w['p99_ms']:.2f} ms  "
                   f"max {w['max_ms']:.2f} ms  iterations {w['iterations_median']:.0f} "
                   f"(max {w['iterations_max']}, total {w['iterations_total']})  "

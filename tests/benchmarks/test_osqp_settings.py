@@ -29,6 +29,18 @@ def test_lockstep_candidates_do_not_share_state():
     assert alone["times"].shape == (7,)  # the cold start is left out
 
 
+def test_a_vehicle_wind_does_not_disturb_gets_its_own_gust():
+    from benchmarks.osqp_settings import OWN_GUST, scenarios
+
+    assert [name for name, _ in scenarios("quadcopter")] == ["wind"]
+    (_, wind), (name, own) = scenarios("boat")
+    boat = [a.kind for a in own.agents].index("boat")
+    assert name == "wind-boat" and own.name == "wind-boat"
+    assert [w.agent for w in own.winds] == [boat] * len(wind.winds)
+    assert all(w.acceleration == OWN_GUST["boat"] for w in own.winds)
+    assert [(w.start, w.stop) for w in own.winds] == [(w.start, w.stop) for w in wind.winds]
+
+
 def test_loops_are_those_of_the_chosen_vehicle():
     for agent in ("quadcopter", "boat"):
         for name, model, x0, _, steps, (Q, R) in loops(agent):
@@ -51,8 +63,8 @@ def test_main_applies_candidates_to_the_chosen_agent_and_gives_min_of_rounds(
         seen_loops.append(agent)
         return [(name, m, x0, th, 5, w) for name, m, x0, th, _, w in real_loops(agent)]
 
-    def fake_wind(settings, agent="quadcopter"):
-        seen_wind.append((agent, settings))
+    def fake_wind(settings, agent="quadcopter", scenario=None):
+        seen_wind.append((agent, scenario.name, settings))
         return {"median_ms": 1.0, "p99_ms": 2.0, "max_ms": 3.0, "iterations_median": 1.0,
                 "iterations_max": 2, "iterations_total": 3, "theta_updates": 4,
                 "landed": True, "offset_m": 0.005}
@@ -62,7 +74,8 @@ def test_main_applies_candidates_to_the_chosen_agent_and_gives_min_of_rounds(
     assert tool.main(["--agent", "boat", "--repeats", "2", "{}", '{"scaling": 1}']) == 0
     out = capsys.readouterr().out
     assert seen_loops == ["boat", "boat"]
-    assert seen_wind == [("boat", {}), ("boat", {"scaling": 1})] * 2
+    assert seen_wind == [("boat", name, c) for name in ("wind", "wind-boat")
+                         for c in ({}, {"scaling": 1})] * 2
     assert '"scaling": 0' in out.splitlines()[0]  # the header names the boat's tuned defaults
     mins = [line for line in out.splitlines() if line.startswith("min of 2 rounds")]
     assert len(mins) == 4 and all("median" in line for line in mins), out
