@@ -34,14 +34,15 @@ DEFAULT_SETTINGS: dict[str, Any] = {
 
 #: Settings tuned per vehicle on its own closed loops (see README, "OSQP settings"), keyed by
 #: the model's ``kind``: for the MPC of such a model they override :data:`DEFAULT_SETTINGS` key by
-#: key (a model of another kind runs the defaults). The quadcopter keeps the defaults: its worst
-#: steps (7.8-9.1 ms in the gust of ``wind``) are the loop's real-time budget and need
-#: ``scaling=1``, which halves their iterations. The boat's worst steps stay near a millisecond
-#: (at most 1.4 ms in ``wind`` with every candidate), so it takes the settings with the fastest
-#: median step: no re-equilibration at each matrix update, and a termination check at every
-#: iteration (most of its steps then stop after one iteration instead of two). Read-only.
+#: key (a model of another kind runs the defaults). The boat runs without the re-equilibration
+#: at each matrix update (``scaling=0``): in its undisturbed loops its median step is 7-9 %
+#: faster than with the defaults, at the same closed-loop cost; pushed by a gust it needs more
+#: ADMM iterations (522 against 408 in ``wind-boat``) and its median is no better; its worst
+#: steps stay near a millisecond either way. The quadcopter keeps ``scaling=1``: without it, its
+#: worst steps in the gust of ``wind`` (the loop's real-time budget) take about 3x as long.
+#: Read-only.
 VEHICLE_SETTINGS: Mapping[str, Mapping[str, Any]] = MappingProxyType({
-    "boat": MappingProxyType({"scaling": 0, "check_termination": 1}),
+    "boat": MappingProxyType({"scaling": 0}),
 })
 
 #: OSQP's infinity: bounds beyond it are clipped to it, as ``osqp.OSQP.update`` does.
