@@ -124,14 +124,10 @@ def scenarios(agent: str) -> list[tuple[str, Any]]:
     return out
 
 
-def _wind(settings: dict[str, Any], agent: str = "quadcopter",
-          scenario: Any = None) -> dict[str, Any]:
-    """A scenario (default ``wind``) with these OSQP settings for ``agent``: its statistics."""
+def _wind(settings: dict[str, Any], agent: str, scenario: Any) -> dict[str, Any]:
+    """A scenario of :func:`scenarios` with these OSQP settings for ``agent``: its statistics."""
     from sim.runner import run_scenario
-    from sim.scenario import load_scenario
 
-    if scenario is None:
-        scenario = load_scenario("wind")
     i = [a.kind for a in scenario.agents].index(agent)
     run = run_scenario(scenario, solver="osqp", settings_by_kind={agent: settings})
     t = np.asarray(run.arrays[f"agent{i}_timing_agent"][1:], dtype=float)
@@ -175,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"round {rnd} {json.dumps(cand):48s} {sname:10s} "
                       "skipped (\"options\" apply to the loops only)", flush=True)
                 continue
-            w = _wind({k: v for k, v in cand.items() if k != "options"}, args.agent, scenario)
+            w = _wind(dict(cand), args.agent, scenario)
             print(f"round {rnd} {json.dumps(cand):48s} {sname:10s} "
                   f"median {w['median_ms']:.3f} ms  p99 {w['p99_ms']:.2f} ms  "
                   f"max {w['max_ms']:.2f} ms  iterations {w['iterations_median']:.0f} "

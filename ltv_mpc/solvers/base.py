@@ -246,8 +246,8 @@ def make_backend(name: str, settings: Mapping[str, Any] | None = None, *,
         If ``name`` is unknown or its package is not installed.
     """
     info = backend_info(name)
-    merged = {**vehicle_settings(name, kind), **(settings or {})}
-    if kind is not None and info.vehicle_settings.get(kind):
-        logger.debug("%s for %s: tuned settings %s, caller's %s", name, kind,
-                     dict(info.vehicle_settings[kind]), dict(settings or {}))
-    return info.factory(name, merged)
+    tuned = dict(info.vehicle_settings.get(kind, {})) if kind is not None else {}
+    if tuned:
+        logger.debug("%s for %s: tuned settings %s, caller's %s", name, kind, tuned,
+                     dict(settings or {}))
+    return info.factory(name, {**tuned, **(settings or {})})

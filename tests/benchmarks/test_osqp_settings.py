@@ -63,7 +63,7 @@ def test_main_applies_candidates_to_the_chosen_agent_and_gives_min_of_rounds(
         seen_loops.append(agent)
         return [(name, m, x0, th, 5, w) for name, m, x0, th, _, w in real_loops(agent)]
 
-    def fake_wind(settings, agent="quadcopter", scenario=None):
+    def fake_wind(settings, agent, scenario):
         seen_wind.append((agent, scenario.name, settings))
         return {"median_ms": 1.0, "p99_ms": 2.0, "max_ms": 3.0, "iterations_median": 1.0,
                 "iterations_max": 2, "iterations_total": 3, "theta_updates": 4,
