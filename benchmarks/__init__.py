@@ -1,1 +1,1 @@
-"""The timing benchmark of the LTV-MPC and its baselines (IPOPT through CasADi, qpmpc)."""
+"""Developer-only scripts (tuning, core-loop timing); not installed. The benchmark is :mod:`sim.bench`."""

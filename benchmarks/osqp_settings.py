@@ -87,7 +87,8 @@ AGENTS = ("quadcopter", "boat")
 
 def loops(agent: str = "quadcopter") -> list[tuple[str, Any, np.ndarray, np.ndarray, int, Any]]:
     """The two loops of vehicle ``agent``: (name, model, x0, theta, steps, (Q, R))."""
-    from benchmarks import bench, core_loop
+    from benchmarks import core_loop
+    from sim.bench import bench
     from sim.scenario import load_scenario
 
     s = load_scenario("nominal")

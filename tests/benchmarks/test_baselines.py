@@ -11,7 +11,9 @@ ca = pytest.importorskip("casadi")
 pytest.importorskip("qpmpc")
 pytest.importorskip("daqp")
 
-from benchmarks.baselines import (  # noqa: E402
+from ltv_mpc import MPC, Boat, Model, Quadcopter  # noqa: E402
+from ltv_mpc.discretize import rk4_step, rollout  # noqa: E402
+from sim.bench.baselines import (  # noqa: E402
     BaselinePlan,
     IpoptNMPC,
     QpmpcLTV,
@@ -20,8 +22,6 @@ from benchmarks.baselines import (  # noqa: E402
     casadi_rk4,
     closed_loop,
 )
-from ltv_mpc import MPC, Boat, Model, Quadcopter  # noqa: E402
-from ltv_mpc.discretize import rk4_step, rollout  # noqa: E402
 from terminal_sets import (  # noqa: E402
     kappa_bound,
     lqr_gain,

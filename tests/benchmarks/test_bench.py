@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from benchmarks.bench import (
+from ltv_mpc import Quadcopter
+from sim.bench.bench import (
     BenchConfig,
     bench_command,
     closed_loop_cost,
@@ -19,7 +20,6 @@ from benchmarks.bench import (
     run_bench,
     step_stats,
 )
-from ltv_mpc import Quadcopter
 from sim.scenario import load_scenario
 
 
@@ -77,8 +77,8 @@ def test_compare_ratios() -> None:
 
 
 def test_repeats_pool_and_per_step_minimum() -> None:
-    from benchmarks.baselines import ClosedLoopRun
-    from benchmarks.bench import _loop_record, single_agent_setups
+    from sim.bench.baselines import ClosedLoopRun
+    from sim.bench.bench import _loop_record, single_agent_setups
 
     scenario = load_scenario("nominal")
     setup = single_agent_setups(scenario)[0]
@@ -107,7 +107,7 @@ def test_scenario_repeats_pool_and_per_step_minimum() -> None:
     """The scenario records pool the repeats of the run and take the per-step minimum."""
     from types import SimpleNamespace
 
-    from benchmarks.bench import PHASES, scenario_records
+    from sim.bench.bench import PHASES, scenario_records
 
     scenario = load_scenario("nominal")
     cfg = BenchConfig(scenario=scenario, backends=("osqp",), horizons=(10,), single_steps=4,

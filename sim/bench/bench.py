@@ -10,7 +10,7 @@ scenario loop
     ``step`` (the agent's whole step).
 single-agent loop
     Each vehicle alone from the scenario's initial state toward the fixed ``theta(t0)`` on the
-    undisturbed RK4 plant (:func:`benchmarks.baselines.closed_loop`), run by every backend and
+    undisturbed RK4 plant (:func:`sim.bench.baselines.closed_loop`), run by every backend and
     by the baselines (IPOPT NMPC, qpmpc + DAQP), ``repeats`` times, all of them interleaved.
     Speed-ups (ratio of medians) and closed-loop cost gaps are computed in this loop, so that
     they compare like with like (the scenario records' speed-up uses the same baseline medians).
@@ -42,7 +42,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from benchmarks.baselines import (
+from ltv_mpc import MPC, available_backends
+from ltv_mpc.errors import ConfigError
+from ltv_mpc.models.base import FloatArray, Model
+from sim.bench.baselines import (
     BaselineController,
     BaselinePlan,
     IpoptNMPC,
@@ -50,10 +53,7 @@ from benchmarks.baselines import (
     baseline_available,
     closed_loop,
 )
-from ltv_mpc import MPC, available_backends
-from ltv_mpc.errors import ConfigError
-from ltv_mpc.models.base import FloatArray, Model
-from sim.cli import _int_at_least
+from sim.cli.argtypes import int_at_least
 
 logger = logging.getLogger(__name__)
 
@@ -677,7 +677,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="comma-separated horizons N for the scaling (default 10,20,30,50,80)")
     p.add_argument("--duration", type=float, help="override the scenario duration, in s")
     p.add_argument("--no-baselines", action="store_true", help="skip IPOPT and qpmpc")
-    p.add_argument("--repeats", type=_int_at_least(1), default=None,
+    p.add_argument("--repeats", type=int_at_least(1), default=None,
                    help="runs of each scenario and single-agent loop, interleaved and pooled "
                         "(default 3, 1 with --quick)")
     return p

@@ -20,13 +20,13 @@ one line and exits with code 1, its outputs up to the failure written; Ctrl-C ex
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import NoReturn
 
 from ltv_mpc.errors import LtvMpcError, SimulationError
+from sim.cli.argtypes import int_at_least, positive_float, probabilities, probability
 
 PROG = "ltv-mpc"
 
@@ -37,43 +37,6 @@ class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:
         sys.stderr.write(f"{PROG}: error: {message}\n")
         raise SystemExit(2)
-
-
-def _int_at_least(low: int) -> Callable[[str], int]:
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            value = low - 1
-        if value < low:
-            raise argparse.ArgumentTypeError(f"got {text!r}, expected an integer >= {low}")
-        return value
-    return parse
-
-
-def _float_where(ok: Callable[[float], bool], expected: str) -> Callable[[str], float]:
-    """An argparse type: a float for which ``ok`` holds (text that is no number fails it)."""
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            value = float("nan")
-        if not ok(value):
-            raise argparse.ArgumentTypeError(f"got {text!r}, expected {expected}")
-        return value
-    return parse
-
-
-_positive_float = _float_where(lambda v: math.isfinite(v) and v > 0, "a positive number")
-_probability = _float_where(lambda v: 0.0 <= v < 1.0, "a probability in [0, 1)")
-
-
-def _probabilities(text: str) -> list[float]:
-    try:
-        return [_probability(v) for v in text.split(",")]
-    except argparse.ArgumentTypeError:
-        raise argparse.ArgumentTypeError(f"got {text!r}, expected comma-separated "
-                                         "probabilities in [0, 1)") from None
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -92,17 +55,17 @@ def _parser() -> argparse.ArgumentParser:
     scen = sub.add_parser("scenarios", help="list the built-in scenarios")
     scen.add_argument("--show", metavar="NAME", help="print a scenario (or a file) as TOML")
     camp = sub.add_parser("campaign", help="seeded soak of random scenarios")
-    camp.add_argument("--runs", type=_int_at_least(1), required=True, help="number of runs")
-    camp.add_argument("--seed", type=_int_at_least(0), default=0, help="campaign seed")
+    camp.add_argument("--runs", type=int_at_least(1), required=True, help="number of runs")
+    camp.add_argument("--seed", type=int_at_least(0), default=0, help="campaign seed")
     camp.add_argument("--out", type=Path, help="output directory "
                       "(default runs/campaign-<seed>-<time>/)")
-    camp.add_argument("--workers", type=_int_at_least(1), default=2,
+    camp.add_argument("--workers", type=int_at_least(1), default=2,
                       help="worker processes (default 2; 1 runs in this process)")
-    camp.add_argument("--duration", type=_positive_float, default=20.0,
+    camp.add_argument("--duration", type=positive_float, default=20.0,
                       help="simulated seconds per run (default 20)")
-    camp.add_argument("--max-wind", type=_positive_float, default=8.0,
+    camp.add_argument("--max-wind", type=positive_float, default=8.0,
                       help="largest wind acceleration, m/s^2 (default 8)")
-    camp.add_argument("--max-loss", type=_probability, default=0.3,
+    camp.add_argument("--max-loss", type=probability, default=0.3,
                       help="largest message-loss probability (default 0.3)")
     camp.add_argument("--resend", choices=("none", "ack"), default="none",
                       help="agreement mechanism under loss (default none, the paper's)")
@@ -111,11 +74,11 @@ def _parser() -> argparse.ArgumentParser:
     sweep = sub.add_parser("loss-sweep", help="landing and agreement against message loss")
     sweep.add_argument("scenario", nargs="?", default="wind", help="built-in or TOML file "
                        "(default wind)")
-    sweep.add_argument("--losses", type=_probabilities, default=[0.0, 0.1, 0.3, 0.5],
+    sweep.add_argument("--losses", type=probabilities, default=[0.0, 0.1, 0.3, 0.5],
                        help="comma-separated loss probabilities (default 0,0.1,0.3,0.5)")
-    sweep.add_argument("--seeds", type=_int_at_least(1), default=5,
+    sweep.add_argument("--seeds", type=int_at_least(1), default=5,
                        help="network seeds per loss (default 5)")
-    sweep.add_argument("--workers", type=_int_at_least(1), default=2)
+    sweep.add_argument("--workers", type=int_at_least(1), default=2)
     sweep.add_argument("--json", dest="json_path", help="also write the rows to FILE")
     sub.add_parser("terminal", help="terminal-set report", add_help=False)
     sub.add_parser("bench", help="timing benchmark", add_help=False)
@@ -234,7 +197,7 @@ def _delegate(command: str, rest: list[str]) -> int:
 
             run = terminal_command
         else:
-            from benchmarks.bench import bench_command
+            from sim.bench.bench import bench_command
 
             run = bench_command
     except ImportError as exc:
