@@ -15,8 +15,9 @@ equations exist in exactly one place.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from types import MappingProxyType
 from typing import Any, ClassVar
 
 import numpy as np
@@ -62,6 +63,18 @@ class Model:
     """
 
     kind: ClassVar[str]
+    #: ``"lander"`` (descends onto a platform) or ``"platform"`` (carries a deck).
+    role: ClassVar[str]
+    #: Human-readable name for plots and tables.
+    label: ClassVar[str]
+    #: State indices of the velocity on which a disturbance acceleration (m/s^2) acts,
+    #: world-frame x, y (and z where the vehicle has it), in that order.
+    disturbance_channels: ClassVar[tuple[int, ...]]
+    #: State index of the heading (rad) that rotates a platform's deck; ``None`` for landers.
+    heading_index: ClassVar[int | None] = None
+    #: Backend settings tuned for this vehicle, ``{backend name: {setting: value}}``, applied
+    #: over the backend's defaults and under the caller's settings.
+    solver_settings: ClassVar[Mapping[str, Mapping[str, Any]]] = MappingProxyType({})
     state_names: ClassVar[tuple[str, ...]]
     input_names: ClassVar[tuple[str, ...]]
     rhs_kernel: ClassVar[Kernel]

@@ -20,7 +20,9 @@ bow/side thrusters, typical of small USVs; with ``d = 0.1`` the surge force alon
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
+from types import MappingProxyType
 from typing import Any, ClassVar
 
 import numpy as np
@@ -84,6 +86,13 @@ class Boat(Model):
     """
 
     kind: ClassVar[str] = "boat"
+    role: ClassVar[str] = "platform"
+    label: ClassVar[str] = "boat"
+    disturbance_channels: ClassVar[tuple[int, ...]] = (3, 4)
+    heading_index: ClassVar[int | None] = 2
+    #: OSQP without Ruiz scaling on the boat's loops (docs/tuning.md).
+    solver_settings: ClassVar[Mapping[str, Mapping[str, Any]]] = MappingProxyType(
+        {"osqp": MappingProxyType({"scaling": 0}), "osqp_fresh": MappingProxyType({"scaling": 0})})
     state_names: ClassVar[tuple[str, ...]] = ("px", "py", "psi", "vx", "vy", "omega")
     input_names: ClassVar[tuple[str, ...]] = ("tau_x", "tau_y", "tau_omega")
     rhs_kernel = staticmethod(boat_rhs)

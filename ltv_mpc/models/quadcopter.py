@@ -121,6 +121,9 @@ class Quadcopter(Model):
     """
 
     kind: ClassVar[str] = "quadcopter"
+    role: ClassVar[str] = "lander"
+    label: ClassVar[str] = "quadcopter"
+    disturbance_channels: ClassVar[tuple[int, ...]] = (3, 4, 5)
     state_names: ClassVar[tuple[str, ...]] = (
         "px", "py", "pz", "vx", "vy", "vz", "phi", "theta", "psi",
     )
