@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 export MPLBACKEND := Agg
 
-.PHONY: demo test bench lint typecheck notebooks docs-figures clean
+.PHONY: demo test bench lint typecheck layers docs notebooks docs-figures docs-results clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -21,6 +21,14 @@ demo: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/mypy
+	$(BIN)/lint-imports
+
+layers: $(STAMP)
+	$(BIN)/lint-imports
+
+# API reference from the numpydoc docstrings; any pdoc warning is an error.
+docs: $(STAMP)
+	$(BIN)/python -W error -m pdoc -d numpy -o build/api ltv_mpc terminal_sets sim
 
 typecheck: lint
 
@@ -28,6 +36,8 @@ test: $(STAMP)
 	$(BIN)/python tools/check_notebooks.py notebooks
 	$(BIN)/ruff check .
 	$(BIN)/mypy
+	$(BIN)/lint-imports
+	$(MAKE) --no-print-directory docs
 	LTV_MPC_FAST=1 $(BIN)/python -m pytest -q
 
 bench: $(STAMP)
@@ -37,8 +47,12 @@ notebooks: $(STAMP)
 	$(BIN)/python -m pip install --quiet -e ".[notebooks]"
 	$(BIN)/jupyter lab notebooks
 
+# Runs the paper's scenarios, saves their summaries in docs/results/, renders README + docs.
+docs-results: $(STAMP)
+	$(BIN)/python tools/docs_results.py run
+
 docs-figures: $(STAMP)
 	$(BIN)/python tools/docs_figures.py docs
 
 clean:
-	rm -rf $(VENV) runs .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) runs build .pytest_cache .mypy_cache .ruff_cache
