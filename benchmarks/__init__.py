@@ -1,1 +1,4 @@
-"""Developer-only scripts (tuning, core-loop timing); not installed. The benchmark is :mod:`sim.bench`."""
+"""Developer-only scripts (tuning, core-loop timing); not installed.
+
+The benchmark is :mod:`sim.bench`.
+"""

@@ -9,7 +9,8 @@
     exact terminal ellipsoid.
 :class:`QpmpcLTV`
     qpmpc, the LTV-MPC library of the qpsolvers ecosystem, fed the same linearization (exact RK4
-    sensitivities along the shifted previous plan) and solved by DAQP.
+    sensitivities along the shifted previous plan) and solved by DAQP: without the speed norm,
+    and with the terminal inner polytope (hard) in place of the ellipsoid (an easier QP).
 
 Both share ``solve(x0, theta) -> BaselinePlan`` and ``reset()``, and
 :func:`closed_loop` runs either one on the RK4 plant. The cost is the paper's eq. 5 with the
@@ -293,6 +294,7 @@ class IpoptNMPC:
         self._n_norm = len(model.norm_constraints)
         nlp = self._build_nlp()
         extra = dict(ipopt_options or {})
+        self.ipopt_options = extra
         self._cold = self._make_solver("nmpc_cold", nlp, extra)
         self._warm = self._make_solver("nmpc_warm", nlp, {**WARM_START_OPTIONS, **extra})
         self._bounds = self._build_bounds()
@@ -458,8 +460,9 @@ class QpmpcLTV:
     for which the weights are all 1, the affine term vanishes (the reference is a rollout), the
     transitions are ``W_{k+1} A_k W_k^{-1}`` and ``W_{k+1} B_k W_R^{-1}``, and the state box on
     ``x_{k+1}`` is written as a stage-``k`` constraint through the linearized dynamics. The
-    problem is therefore the same QP as the LTV-MPC's without the speed norm (a non-linear
-    constraint qpmpc cannot express) and without the terminal ellipsoid (not a QP constraint).
+    problem is therefore the LTV-MPC's QP without the speed norm (a second-order cone qpmpc
+    cannot express) and, in place of the terminal ellipsoid with its slack, optionally its
+    inner polytope as a hard constraint (``terminal_polytope``): an easier problem than ours.
 
     Parameters
     ----------
@@ -478,10 +481,20 @@ class QpmpcLTV:
     sqp_iterations
         Linearize-and-solve rounds per call: 1 is the real-time iteration; more iterate a
         Gauss-Newton SQP at the same ``x0`` (its fixed point is the NLP's optimum).
+    terminal_polytope
+        ``(H, h)``: the terminal set ``H (x_N - x_bar) <= alpha h`` (the inner polytope of the
+        ellipsoid, :func:`terminal_sets.inner_polytope`), written as stage ``N - 1`` rows
+        through the linearized dynamics; None for no terminal set. qpmpc's decision variables
+        are the inputs only, so the set is hard: on a step where the QP with it is infeasible
+        the QP is solved again without it (status ``"solved_without_terminal"``).
+    alpha
+        Terminal radius (P-norm) of the polytope.
     """
 
     def __init__(self, model: Model, *, horizon: float, dt: float, Q: ArrayLike, R: ArrayLike,
-                 P: ArrayLike, solver: str = "daqp", sqp_iterations: int = 1) -> None:
+                 P: ArrayLike, solver: str = "daqp", sqp_iterations: int = 1,
+                 terminal_polytope: tuple[ArrayLike, ArrayLike] | None = None,
+                 alpha: float = 1.0) -> None:
         self.model = model
         self.dt = float(dt)
         self.N = _horizon_steps(float(horizon), self.dt)
@@ -505,6 +518,15 @@ class QpmpcLTV:
         self._S = np.vstack([eye[self._upper], -eye[self._lower]])
         self._input_rows = np.vstack([self._W_r_inv, -self._W_r_inv])
         self._inputs: FloatArray | None = None
+        self.alpha = _positive("alpha", alpha)
+        self.terminal_polytope: tuple[FloatArray, FloatArray] | None = None
+        if terminal_polytope is not None:
+            H = np.asarray(terminal_polytope[0], dtype=float)
+            h = np.asarray(terminal_polytope[1], dtype=float)
+            if H.ndim != 2 or H.shape[1] != model.nx or h.shape != (H.shape[0],):
+                raise DimensionError(f"terminal_polytope: got H {H.shape}, h {h.shape}, "
+                                     f"expected (m, {model.nx}) and (m,)")
+            self.terminal_polytope = (H, h)
 
     def reset(self) -> None:
         """Forget the previous plan: the next solve starts from ``u_bar`` held."""
@@ -544,11 +566,16 @@ class QpmpcLTV:
             X_ref = rollout(m, x0, U_ref, self.dt)
             A, B, _ = linearize(m, X_ref, U_ref, self.dt)
             t1 = time.perf_counter()
-            plan = self._solve_qp(A, B, X_ref, U_ref, x_bar, u_bar)
+            status = "solved"
+            plan = self._solve_qp(A, B, X_ref, U_ref, x_bar, u_bar,
+                                  terminal=self.terminal_polytope is not None)
+            if plan is None and self.terminal_polytope is not None:
+                plan = self._solve_qp(A, B, X_ref, U_ref, x_bar, u_bar, terminal=False)
+                status = "solved_without_terminal"
             solve_ms += 1e3 * (time.perf_counter() - t1)
             linearize_ms += 1e3 * (t1 - t0)
             success = plan is not None
-            status = "solved" if success else "failed"
+            status = status if success else "failed"
             if plan is None:
                 X_plan, U_plan = X_ref, U_ref
                 break
@@ -562,8 +589,13 @@ class QpmpcLTV:
                             total_ms=1e3 * (time.perf_counter() - t_start))
 
     def _solve_qp(self, A: FloatArray, B: FloatArray, X_ref: FloatArray, U_ref: FloatArray,
-                  x_bar: FloatArray, u_bar: FloatArray) -> tuple[FloatArray, FloatArray] | None:
-        """Build qpmpc's problem in weighted deviation coordinates and solve it."""
+                  x_bar: FloatArray, u_bar: FloatArray, *, terminal: bool = False,
+                  ) -> tuple[FloatArray, FloatArray] | None:
+        """Build qpmpc's problem in weighted deviation coordinates and solve it.
+
+        With ``terminal``, stage ``N - 1`` gets the rows of the terminal polytope on
+        ``x_N = X_ref[N] + A_{N-1} dx_{N-1} + B_{N-1} du_{N-1}``.
+        """
         from qpmpc import MPCProblem, solve_mpc
 
         m, N = self.model, self.N
@@ -579,9 +611,15 @@ class QpmpcLTV:
         e = np.hstack([m.u_upper - U_ref, U_ref - m.u_lower,
                        m.x_upper[self._upper] - X_next[:, self._upper],
                        X_next[:, self._lower] - m.x_lower[self._lower]])
+        C_list, D_list, e_list = list(C), list(D), list(e)
+        if terminal and self.terminal_polytope is not None:
+            H, h = self.terminal_polytope
+            C_list[-1] = np.vstack([C[-1], H @ A[-1] @ self._W_q_inv])
+            D_list[-1] = np.vstack([D[-1], H @ B[-1] @ self._W_r_inv])
+            e_list[-1] = np.concatenate([e[-1], self.alpha * h - H @ (X_ref[N] - x_bar)])
         problem = MPCProblem(
             transition_state_matrix=list(A_z), transition_input_matrix=list(B_z),
-            ineq_state_matrix=list(C), ineq_input_matrix=list(D), ineq_vector=list(e),
+            ineq_state_matrix=C_list, ineq_input_matrix=D_list, ineq_vector=e_list,
             nb_timesteps=N, terminal_cost_weight=1.0, stage_state_cost_weight=1.0,
             stage_input_cost_weight=1.0, initial_state=np.zeros(m.nx),
             goal_state=self._W_p @ (x_bar - X_ref[N]),
@@ -615,6 +653,8 @@ class ClosedLoopRun:
         Per-step solver success, shape (steps,).
     slack
         Per-step terminal slack, shape (steps,).
+    status
+        Per-step solver status text, shape (steps,).
     """
 
     states: FloatArray
@@ -625,6 +665,7 @@ class ClosedLoopRun:
     iterations: np.ndarray
     success: np.ndarray
     slack: FloatArray
+    status: np.ndarray
 
 
 def closed_loop(controller: BaselineController, model: Model, x0: ArrayLike, theta: ArrayLike,
@@ -654,7 +695,7 @@ def closed_loop(controller: BaselineController, model: Model, x0: ArrayLike, the
     X, U = [x], []
     fields: dict[str, list[float]] = {k: [] for k in
                                       ("linearize_ms", "solve_ms", "total_ms", "slack")}
-    iterations, success = [], []
+    iterations, success, status = [], [], []
     for _ in range(steps):
         plan = controller.solve(x, theta)
         x = rk4_step(model, x, plan.first_input, dt)
@@ -664,6 +705,8 @@ def closed_loop(controller: BaselineController, model: Model, x0: ArrayLike, the
             values.append(float(getattr(plan, name)))
         iterations.append(plan.iterations)
         success.append(plan.success)
+        status.append(plan.status)
     return ClosedLoopRun(states=np.array(X), inputs=np.array(U),
                          iterations=np.array(iterations), success=np.array(success),
+                         status=np.array(status, dtype=str),
                          **{k: np.array(v) for k, v in fields.items()})

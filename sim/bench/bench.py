@@ -29,20 +29,23 @@ the agent used at step ``k``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import os
 import platform
+import sys
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ltv_mpc import MPC, available_backends
+from ltv_mpc import MPC, MPCOptions, available_backends
 from ltv_mpc.errors import ConfigError
 from ltv_mpc.models.base import FloatArray, Model
 from sim.bench.baselines import (
@@ -53,6 +56,7 @@ from sim.bench.baselines import (
     baseline_available,
     closed_loop,
 )
+from sim.bench.tail import TAIL_FLAGS, pooled_tail
 from sim.cli.argtypes import int_at_least
 
 logger = logging.getLogger(__name__)
@@ -64,7 +68,24 @@ CORE_BACKENDS = ("osqp", "osqp_fresh", "clarabel")
 #: The stricter per-step budget, in milliseconds (the sampling period is the other deadline).
 BUDGET_MS = 10.0
 PHASES = ("linearize", "assemble", "solve", "trigger")
-VERSIONED = ("numpy", "scipy", "osqp", "clarabel", "qpsolvers", "casadi", "qpmpc", "daqp")
+VERSIONED = ("numpy", "scipy", "osqp", "clarabel", "qpsolvers", "casadi", "qpmpc", "daqp",
+             "threadpoolctl", "tinympc")
+#: IPOPT's tolerances of the baseline: its default, and the looser one that is quoted when
+#: faster (every ratio is quoted against the fastest record of a baseline family).
+IPOPT_TOLERANCES = (1e-8, 1e-6)
+#: What each baseline's problem has of ours (which is: RK4 dynamics linearized along the
+#: shifted plan, input box, state box, speed norm, terminal ellipsoid with a slack).
+CONSTRAINTS = {
+    "ipopt": ["nonlinear RK4 dynamics (multiple shooting)", "input box", "state box",
+              "speed norm (exact)", "terminal ellipsoid (exact, with the controller's slack "
+              "weight)"],
+    "qpmpc": ["RK4 dynamics linearized along the shifted previous plan", "input box",
+              "state box (through the linearized dynamics)",
+              "terminal inner polytope of the ellipsoid (hard; dropped on steps where it is "
+              "infeasible, counted in terminal_dropped_steps)",
+              "no speed norm (qpmpc has no second-order cone)",
+              "no terminal slack (qpmpc's decision variables are the inputs only)"],
+}
 
 
 # -- statistics and cost ----------------------------------------------------------------------
@@ -103,16 +124,16 @@ def closed_loop_cost(model: Model, X: ArrayLike, U: ArrayLike, thetas: ArrayLike
     dt
         Sampling period, in seconds.
     """
-    U = np.atleast_2d(np.asarray(U, dtype=float))
-    K = U.shape[0]
-    X = np.asarray(X, dtype=float)[:K]
+    inputs: FloatArray = np.atleast_2d(np.asarray(U, dtype=float))
+    K = inputs.shape[0]
+    states: FloatArray = np.asarray(X, dtype=float)[:K]
     th = np.asarray(thetas, dtype=float)
     th = np.broadcast_to(th, (K, 3)) if th.ndim == 1 else th[:K]
     Qm, Rm = _weight(Q), _weight(R)
     cost = 0.0
     for k in range(K):
         x_bar, u_bar = model.steady_state(th[k])
-        dx, du = X[k] - x_bar, U[k] - u_bar
+        dx, du = states[k] - x_bar, inputs[k] - u_bar
         cost += dt * float(dx @ Qm @ dx + du @ Rm @ du)
     return cost
 
@@ -165,6 +186,9 @@ class BenchConfig:
     boat_baseline: bool = True
     scaling_backends: tuple[str, ...] = ("osqp", "clarabel")
     repeats: int = 1
+    anchor: bool = False
+    end_to_end_runs: int = 0
+    threads: int = 1
 
 
 def default_backends(quick: bool) -> tuple[str, ...]:
@@ -181,12 +205,14 @@ def default_backends(quick: bool) -> tuple[str, ...]:
 # -- measurements -----------------------------------------------------------------------------
 def _agent_record(runs: list[dict[str, np.ndarray]], i: int, kind: str, backend: str,
                   model: Model, spec: Any, dt: float, budget_ms: float,
-                  landed: bool | None, loop: str) -> dict[str, Any]:
+                  landed: bool | None, loop: str,
+                  flags: list[dict[str, np.ndarray]] | None = None) -> dict[str, Any]:
     """Agent ``i``'s record over the repeats of the scenario run (their arrays, ``runs``).
 
     Step statistics pool the repeats, each one's first step (the cold start) excluded; when the
     repeats made the same ADMM iterations at every step (the run is deterministic) the per-step
     minimum over them gives ``step_ms_min_of_repeats``. Cost and iterations are the first run's.
+    ``flags`` (per repeat, the arrays of :data:`sim.bench.tail.TAIL_FLAGS`) classify the tail.
     """
     arrays = runs[0]
     steps = [np.asarray(r[f"agent{i}_timing_agent"], dtype=float) for r in runs]
@@ -205,6 +231,7 @@ def _agent_record(runs: list[dict[str, np.ndarray]], i: int, kind: str, backend:
             for p in PHASES},
         "iterations": {"median": float(np.median(iters)), "max": int(np.max(iters))},
         "deadline_misses": deadline_misses(rest, 1e3 * dt, budget_ms),
+        "tail": pooled_tail(steps, flags),
         "closed_loop_cost": cost, "landed": landed,
         "speedup": {}, "cost_gap_pct": {},
         "_samples": rest.tolist(),
@@ -217,25 +244,61 @@ def _agent_record(runs: list[dict[str, np.ndarray]], i: int, kind: str, backend:
     return record
 
 
-def scenario_records(cfg: BenchConfig, backend: str,
-                     results: list[Any] | None = None) -> list[dict[str, Any]]:
+class StepFlags:
+    """``on_step`` callback of :func:`sim.runner.run_scenario`: the tail flags of every step.
+
+    Per agent, the arrays of :data:`sim.bench.tail.TAIL_FLAGS`: ``negotiating``
+    (``StepInfo.negotiating``), ``theta_moved`` (the OCP's theta differs from the previous
+    step's, or the agent moved theta at this step) and ``cuts_resolved``
+    (``Plan.terminal.resolves > 0``).
+    """
+
+    def __init__(self) -> None:
+        self._flags: list[dict[str, list[bool]]] = []
+        self._theta: list[FloatArray] = []
+
+    def __call__(self, info: Any) -> None:
+        """Record the step ``info`` (a :class:`sim.runner.StepInfo`)."""
+        for i, report in enumerate(info.reports):
+            if i == len(self._flags):
+                self._flags.append({name: [] for name in TAIL_FLAGS})
+                self._theta.append(np.asarray(report.theta, dtype=float).copy())
+            theta = np.asarray(report.theta, dtype=float)
+            moved = bool(report.updated) or not np.array_equal(theta, self._theta[i])
+            self._theta[i] = theta.copy()
+            flags = self._flags[i]
+            flags["negotiating"].append(bool(info.negotiating))
+            flags["theta_moved"].append(moved)
+            flags["cuts_resolved"].append(int(report.plan.terminal.resolves) > 0)
+
+    def agent(self, i: int) -> dict[str, np.ndarray]:
+        """Agent ``i``'s flags, arrays of shape (K,)."""
+        return {name: np.asarray(v, dtype=bool) for name, v in self._flags[i].items()}
+
+
+def scenario_records(cfg: BenchConfig, backend: str, results: list[Any] | None = None,
+                     flags: list[StepFlags] | None = None) -> list[dict[str, Any]]:
     """Records of the scenario's closed loop with one backend, one per agent.
 
     ``results`` are the runs to use (``run_scenario`` results, e.g. interleaved with other
-    backends by :func:`run_bench`); by default one run is made here.
+    backends by :func:`run_bench`) and ``flags`` their :class:`StepFlags`; by default one run
+    is made here.
     """
     from sim.agent import make_model
     from sim.runner import run_scenario
 
     s = cfg.scenario
     if results is None:
-        results = [run_scenario(s, solver=backend)]
+        collector = StepFlags()
+        results = [run_scenario(s, solver=backend, on_step=collector)]
+        flags = [collector]
     landed = bool(results[0].summary["landed"])
     out = []
     for i, spec in enumerate(s.agents):
         model = make_model(spec.kind)
+        agent_flags = [f.agent(i) for f in flags] if flags else None
         out.append(_agent_record([r.arrays for r in results], i, spec.kind, backend, model,
-                                 spec, s.dt, cfg.budget_ms, landed, "scenario"))
+                                 spec, s.dt, cfg.budget_ms, landed, "scenario", agent_flags))
     return out
 
 
@@ -249,12 +312,14 @@ class MPCLoopController:
         self.mpc = mpc
         self.phases: dict[str, list[float]] = {p: [] for p in ("linearize", "assemble",
                                                                 "solve")}
+        self.cuts_resolved: list[bool] = []
 
     def reset(self) -> None:
-        """Forget the previous plan and the recorded phases."""
+        """Forget the previous plan and the recorded phases and flags."""
         self.mpc.reset()
         for values in self.phases.values():
             values.clear()
+        self.cuts_resolved.clear()
 
     def solve(self, x0: ArrayLike, theta: ArrayLike) -> BaselinePlan:
         """One MPC step, its timing split as the baselines'."""
@@ -263,6 +328,7 @@ class MPCLoopController:
         total = 1e3 * (time.perf_counter() - t0)
         for p, values in self.phases.items():
             values.append(float(plan.timing.get(p, float("nan"))))
+        self.cuts_resolved.append(int(plan.terminal.resolves) > 0)
         status = str(plan.status.value)
         return BaselinePlan(first_input=plan.first_input, inputs=plan.inputs,
                             states=plan.states, status=status,
@@ -314,14 +380,16 @@ def _mpc(scenario: Any, setup: SingleAgentSetup, backend: str, N: int) -> MPC:
 
 
 def _loop_record(setup: SingleAgentSetup, name: str, runs: list[Any], cfg: BenchConfig,
-                 phases: list[dict[str, list[float]]] | None) -> dict[str, Any]:
+                 phases: list[dict[str, list[float]]] | None,
+                 flags: list[dict[str, list[bool]]] | None = None) -> dict[str, Any]:
     """The record of ``cfg.repeats`` runs of the same single-agent loop.
 
     Step statistics pool the repeats (first step of each excluded); when the repeats made the
     same iterations at every step (the same run), ``step_ms_min_of_repeats`` takes, step by
     step, the fastest of the repeats before the statistics (this removes the machine's noise).
     Cost, landing and iterations are those of the first run; ``cost_spread`` is the largest
-    difference of the cost between repeats.
+    difference of the cost between repeats. ``flags`` (per repeat, ``cuts_resolved``) classify
+    the tail (theta is fixed and there is no negotiation in this loop).
     """
     s = cfg.scenario
     run = runs[0]
@@ -350,6 +418,7 @@ def _loop_record(setup: SingleAgentSetup, name: str, runs: list[Any], cfg: Bench
         "phases_ms": phase_ms,
         "iterations": {"median": float(np.median(iters)), "max": int(np.max(iters))},
         "deadline_misses": deadline_misses(rest, 1e3 * s.dt, cfg.budget_ms),
+        "tail": pooled_tail(totals, flags),
         "closed_loop_cost": costs[0], "cost_spread": float(max(costs) - min(costs)),
         "landed": _reached(setup, y, s),
         "final_error_m": final_error, "success_steps": int(np.sum(run.success)),
@@ -369,7 +438,8 @@ def _reached(setup: SingleAgentSetup, y: FloatArray, s: Any) -> bool:
 
 
 def _interleaved(controllers: dict[str, Any], setup: SingleAgentSetup, cfg: BenchConfig,
-                 ) -> dict[str, tuple[list[Any], list[dict[str, list[float]]] | None]]:
+                 ) -> dict[str, tuple[list[Any], list[dict[str, list[float]]] | None,
+                                  list[dict[str, list[bool]]] | None]]:
     """``cfg.repeats`` closed loops of every controller, each from a reset (a cold start).
 
     The repeats are interleaved (round r runs every controller once before round r + 1), so
@@ -379,27 +449,79 @@ def _interleaved(controllers: dict[str, Any], setup: SingleAgentSetup, cfg: Benc
     """
     runs: dict[str, list[Any]] = {name: [] for name in controllers}
     recorded: dict[str, list[dict[str, list[float]]]] = {name: [] for name in controllers}
+    flags: dict[str, list[dict[str, list[bool]]]] = {name: [] for name in controllers}
     for _ in range(max(cfg.repeats, 1)):
         for name, ctrl in controllers.items():
             runs[name].append(closed_loop(ctrl, setup.model, setup.x0, setup.theta,
                                           steps=cfg.single_steps, dt=cfg.scenario.dt))
             if isinstance(ctrl, MPCLoopController):
                 recorded[name].append({p: list(v) for p, v in ctrl.phases.items()})
-    return {name: (runs[name], recorded[name] or None) for name in controllers}
+                flags[name].append({"cuts_resolved": list(ctrl.cuts_resolved)})
+    return {name: (runs[name], recorded[name] or None, flags[name] or None)
+            for name in controllers}
+
+
+def controller_slack_weight() -> float:
+    """The terminal slack weight of our controller: ``MPCOptions``'s default."""
+    return float(MPCOptions().slack_weight)
+
+
+def ipopt_name(tol: float) -> str:
+    """The record name of the IPOPT baseline at tolerance ``tol``."""
+    return "ipopt_nmpc" if tol == IPOPT_TOLERANCES[0] else f"ipopt_nmpc_tol{tol:g}"
+
+
+def ipopt_baselines(cfg: BenchConfig, setup: SingleAgentSetup,
+                    tolerances: tuple[float, ...] = IPOPT_TOLERANCES,
+                    ) -> dict[str, IpoptNMPC]:
+    """The IPOPT NMPC at each tolerance, with our terminal ingredients and slack weight."""
+    s = cfg.scenario
+    ref = _mpc(s, setup, "osqp", round(s.horizon / s.dt))
+    return {ipopt_name(tol): IpoptNMPC(
+        setup.model, horizon=s.horizon, dt=s.dt, Q=setup.spec.Q_diagonal,
+        R=setup.spec.R_diagonal, P=ref.P_terminal, alpha=ref.alpha_bar,
+        slack_weight=controller_slack_weight(), terminal=s.terminal != "none",
+        ipopt_options={"tol": tol}) for tol in tolerances}
 
 
 def baseline_controllers(cfg: BenchConfig, setup: SingleAgentSetup,
                          ) -> dict[str, BaselineController]:
-    """IPOPT NMPC and qpmpc + DAQP for one vehicle, with the MPC's terminal ingredients."""
+    """IPOPT NMPC (both tolerances) and qpmpc + DAQP for one vehicle.
+
+    Both get the MPC's terminal ingredients (``P``, ``alpha_bar``); IPOPT our slack weight,
+    qpmpc the terminal inner polytope (``terminal_sets.inner_polytope``) unless the scenario
+    has no terminal constraint.
+    """
+    from terminal_sets import inner_polytope
+
     s = cfg.scenario
     ref = _mpc(s, setup, "osqp", round(s.horizon / s.dt))
-    common = {"horizon": s.horizon, "dt": s.dt, "Q": setup.spec.Q_diagonal,
-              "R": setup.spec.R_diagonal, "P": ref.P_terminal}
-    return {
-        "ipopt_nmpc": IpoptNMPC(setup.model, alpha=ref.alpha_bar,
-                                terminal=s.terminal != "none", **common),
-        "qpmpc_daqp": QpmpcLTV(setup.model, solver="daqp", **common),
-    }
+    polytope = None
+    if s.terminal != "none":
+        poly = inner_polytope(ref.P_terminal)
+        polytope = (poly.H, poly.h)
+    out: dict[str, BaselineController] = dict(ipopt_baselines(cfg, setup))
+    out["qpmpc_daqp"] = QpmpcLTV(setup.model, horizon=s.horizon, dt=s.dt,
+                                 Q=setup.spec.Q_diagonal, R=setup.spec.R_diagonal,
+                                 P=ref.P_terminal, solver="daqp", terminal_polytope=polytope,
+                                 alpha=ref.alpha_bar)
+    return out
+
+
+def baseline_info(name: str, ctrl: Any) -> dict[str, Any]:
+    """``family``, ``constraints`` and ``options`` of a baseline's record."""
+    if isinstance(ctrl, IpoptNMPC):
+        return {"family": "ipopt", "constraints": CONSTRAINTS["ipopt"],
+                "options": {"tol": ctrl.ipopt_options.get("tol", 1e-8),
+                            "slack_weight": ctrl.slack_weight}}
+    if isinstance(ctrl, QpmpcLTV):
+        constraints = CONSTRAINTS["qpmpc"]
+        if ctrl.terminal_polytope is None:
+            constraints = [c for c in constraints if "polytope" not in c] + [
+                "no terminal set"]
+        return {"family": "qpmpc", "constraints": constraints,
+                "options": {"solver": ctrl.solver}}
+    return {"family": name, "constraints": [], "options": {}}
 
 
 def single_agent_records(cfg: BenchConfig, setup: SingleAgentSetup, *,
@@ -419,9 +541,15 @@ def single_agent_records(cfg: BenchConfig, setup: SingleAgentSetup, *,
     loops = _interleaved(controllers, setup, cfg)
     records: list[dict[str, Any]] = []
     base: list[dict[str, Any]] = []
-    for name, (runs, phases) in loops.items():
-        (records if name in names else base).append(_loop_record(setup, name, runs, cfg,
-                                                                  phases))
+    for name, (runs, phases, flags) in loops.items():
+        record = _loop_record(setup, name, runs, cfg, phases, flags)
+        if name in names:
+            records.append(record)
+            continue
+        record.update(baseline_info(name, controllers[name]))
+        statuses = np.concatenate([np.asarray(r.status) for r in runs])
+        record["terminal_dropped_steps"] = int(np.sum(statuses == "solved_without_terminal"))
+        base.append(record)
     return records, base
 
 
@@ -461,6 +589,27 @@ def compare(records: list[dict[str, Any]], baselines: list[dict[str, Any]]) -> N
                 r["cost_gap_pct"][b["name"]] = (100.0 * (r["closed_loop_cost"]
                                                          - b["closed_loop_cost"])
                                                 / b["closed_loop_cost"])
+        r["speedup_quoted"] = quoted_speedups(r, baselines)
+
+
+def quoted_speedups(record: dict[str, Any], baselines: list[dict[str, Any]],
+                    ) -> dict[str, dict[str, Any]]:
+    """Per baseline family, the speed-up over its fastest record (lowest median) for the agent.
+
+    Returns
+    -------
+    dict
+        ``{family: {"against": name, "ratio": baseline median / record median}}``.
+    """
+    out: dict[str, dict[str, Any]] = {}
+    med = record["step_ms"]["median"]
+    mine = [b for b in baselines if b["agent"] == record["agent"]]
+    for family in dict.fromkeys(b.get("family", b["name"]) for b in mine):
+        members = [b for b in mine if b.get("family", b["name"]) == family]
+        fastest = min(members, key=lambda b: b["step_ms"]["median"])
+        out[family] = {"against": fastest["name"],
+                       "ratio": fastest["step_ms"]["median"] / med if med > 0 else None}
+    return out
 
 
 def warm_up(cfg: BenchConfig) -> None:
@@ -474,7 +623,68 @@ def warm_up(cfg: BenchConfig) -> None:
 
 
 def run_bench(cfg: BenchConfig, *, log: Any = print) -> dict[str, Any]:
-    """Run every measurement of ``cfg``; the result is the JSON document (plus samples)."""
+    """Run every measurement of ``cfg`` with BLAS and OpenMP pinned to ``cfg.threads``.
+
+    Returns
+    -------
+    dict
+        The JSON document (plus the raw samples, see :func:`public`); its machine block records
+        the pinning (``machine["threads"]``: every thread pool, its threads before and under the
+        limit).
+    """
+    from sim.bench.threads import pinned_threads, refresh
+
+    with pinned_threads(cfg.threads) as pinning:
+        doc = _run_bench(cfg, log)
+        doc["machine"]["threads"] = refresh(pinning)
+    return doc
+
+
+def _scenario_file(scenario: Any, directory: Path) -> str:
+    """The scenario written as TOML in ``directory`` (for the child processes)."""
+    from sim.scenario import dumps
+
+    path = directory / "scenario.toml"
+    path.write_text(dumps(scenario))
+    return str(path)
+
+
+def _child_records(cfg: BenchConfig, records: list[dict[str, Any]], log: Any,
+                   ) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The anchor and end-to-end records, each in child processes (BLAS pinned there too)."""
+    import tempfile
+
+    from sim.bench.anchor import anchor_record
+    from sim.bench.end_to_end import end_to_end_record
+    from sim.bench.threads import pinned_env
+
+    env = pinned_env(cfg.threads)
+    anchor: dict[str, Any] = {"skipped": True, "reason": "not requested (--no-anchor)"}
+    e2e: dict[str, Any] = {"skipped": True, "reason": "not requested (--no-end-to-end)"}
+    with tempfile.TemporaryDirectory(prefix="ltv-mpc-bench-") as tmp:
+        path = _scenario_file(cfg.scenario, Path(tmp))
+        if cfg.anchor:
+            t0 = time.perf_counter()
+            anchor = anchor_record(path, cfg.single_steps, env=env)
+            log(f"anchor (TinyMPC, LTI): {time.perf_counter() - t0:.1f} s"
+                + (f" (skipped: {anchor['reason']})" if anchor.get("skipped") else ""))
+        ok, reason = baseline_available()
+        if cfg.end_to_end_runs > 0 and not ok:
+            e2e = {"skipped": True, "reason": reason}
+        elif cfg.end_to_end_runs > 0:
+            steps = max((r["steps"] for r in records if r["loop"] == "scenario"), default=0)
+            t0 = time.perf_counter()
+            try:
+                e2e = {"skipped": False, **end_to_end_record(path, path, steps,
+                                                             cfg.end_to_end_runs, env=env)}
+            except (RuntimeError, OSError) as exc:
+                e2e = {"skipped": True, "reason": str(exc)}
+            log(f"end to end ({cfg.end_to_end_runs} runs each): "
+                f"{time.perf_counter() - t0:.1f} s")
+    return anchor, e2e
+
+
+def _run_bench(cfg: BenchConfig, log: Any) -> dict[str, Any]:
     s = cfg.scenario
     warm_up(cfg)
     records: list[dict[str, Any]] = []
@@ -484,11 +694,14 @@ def run_bench(cfg: BenchConfig, *, log: Any = print) -> dict[str, Any]:
     # once per round) so that a slow spell of the machine falls on all of them alike
     t0 = time.perf_counter()
     runs: dict[str, list[Any]] = {b: [] for b in cfg.backends}
+    flags: dict[str, list[StepFlags]] = {b: [] for b in cfg.backends}
     for _ in range(max(cfg.repeats, 1)):
         for backend in cfg.backends:
-            runs[backend].append(run_scenario(s, solver=backend))
+            collector = StepFlags()
+            runs[backend].append(run_scenario(s, solver=backend, on_step=collector))
+            flags[backend].append(collector)
     for backend in cfg.backends:
-        records += scenario_records(cfg, backend, runs[backend])
+        records += scenario_records(cfg, backend, runs[backend], flags[backend])
     log(f"scenario loops ({max(cfg.repeats, 1)} rounds): {time.perf_counter() - t0:.1f} s")
     setups = single_agent_setups(s)
     baselines: list[dict[str, Any]] = []
@@ -513,6 +726,7 @@ def run_bench(cfg: BenchConfig, *, log: Any = print) -> dict[str, Any]:
     quads = [st for st in setups if st.kind == "quadcopter"] or setups[:1]
     for setup in quads:
         scaling += scaling_rows(cfg, setup)
+    anchor, e2e = _child_records(cfg, records, log)
     return {
         "machine": machine_info(),
         "scenario": {"name": s.name, "dt": s.dt, "horizon": s.horizon,
@@ -537,6 +751,15 @@ def run_bench(cfg: BenchConfig, *, log: Any = print) -> dict[str, Any]:
                      "minimum over the repeats")},
         "baselines_note": note,
         "baselines": baselines, "records": records, "scaling": scaling,
+        "anchor": anchor, "end_to_end": e2e,
+        "tail_note": ("tail: steps slower than threshold_ms (first step of each repeat "
+                      "excluded), classified by what the step was doing: negotiating, "
+                      "theta_moved (the OCP's theta changed, or the agent moved it), "
+                      "cuts_resolved (Plan.terminal.resolves > 0); k lists the slow steps' "
+                      "indices"),
+        "ratio_note": ("speedup_quoted gives, per baseline family, the ratio against the "
+                       "family's fastest record (IPOPT at tol 1e-8 or 1e-6); every baseline "
+                       "record lists its constraints: qpmpc solves an easier QP than ours"),
     }
 
 
@@ -670,7 +893,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="built-in scenario name or TOML file (default nominal)")
     p.add_argument("--quick", action="store_true",
                    help="core backends and one qpsolvers backend, short loops (< 60 s)")
-    p.add_argument("--json", type=Path, metavar="FILE", help="write the results as JSON")
+    p.add_argument("--json", metavar="FILE",
+                   help="write the results as JSON ('-' for stdout: JSON only there, the "
+                        "table and progress lines go to stderr)")
     p.add_argument("--out", type=Path, metavar="DIR", help="write PNG plots into DIR")
     p.add_argument("--backends", help="comma-separated backends (default: all installed)")
     p.add_argument("--horizons", type=_int_list,
@@ -680,6 +905,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--repeats", type=int_at_least(1), default=None,
                    help="runs of each scenario and single-agent loop, interleaved and pooled "
                         "(default 3, 1 with --quick)")
+    p.add_argument("--no-anchor", action="store_true",
+                   help="skip the TinyMPC anchor record (LTI quadcopter, its own process)")
+    p.add_argument("--end-to-end-runs", type=int_at_least(0), default=None,
+                   help="timed process runs of `ltv-mpc simulate` and of the IPOPT loop, "
+                        "interleaved (default 3, 2 with --quick; 0 skips the record)")
     return p
 
 
@@ -712,11 +942,40 @@ def config_from_args(args: argparse.Namespace) -> BenchConfig:
                        scaling_steps=8 if args.quick else 25,
                        baselines=not args.no_baselines,
                        scaling_backends=("osqp",) if args.quick else ("osqp", "clarabel"),
-                       repeats=args.repeats or (1 if args.quick else 3))
+                       repeats=args.repeats or (1 if args.quick else 3),
+                       anchor=not args.no_anchor,
+                       end_to_end_runs=(args.end_to_end_runs if args.end_to_end_runs is not None
+                                        else (2 if args.quick else 3)))
+
+
+@contextlib.contextmanager
+def _stdout_for_json(enabled: bool) -> Iterator[TextIO]:
+    """With ``enabled``, send everything written to stdout (fd 1) to stderr meanwhile.
+
+    Yields a text stream on the original stdout, for the JSON alone: Python's prints and what
+    C libraries write to the process's stdout (solver banners) land on stderr.
+    """
+    if not enabled:
+        yield sys.stdout
+        return
+    sys.stdout.flush()
+    saved = os.dup(1)
+    os.dup2(2, 1)
+    try:
+        with os.fdopen(os.dup(saved), "w", encoding="utf-8") as json_out:
+            yield json_out
+            json_out.flush()
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
 
 
 def bench_command(argv: list[str]) -> int:
     """``ltv-mpc bench``: run the benchmark, print the table, write JSON and plots.
+
+    With ``--json -`` the JSON document is the only thing on stdout; the table and the progress
+    lines go to stderr.
 
     Returns
     -------
@@ -724,17 +983,28 @@ def bench_command(argv: list[str]) -> int:
         The exit code (0; argparse exits with 2 on bad arguments).
     """
     args = _parser().parse_args(argv)
+    to_stdout = args.json == "-"
     cfg = config_from_args(args)
-    t0 = time.perf_counter()
-    doc = run_bench(cfg)
-    doc["wall_s"] = time.perf_counter() - t0
-    print(format_table(doc))
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(public(doc), indent=2, allow_nan=True) + "\n")
-        print(f"wrote {args.json}")
-    if args.out is not None:
-        for path in write_plots(doc, args.out):
-            print(f"wrote {path}")
-    print(f"benchmark wall time {doc['wall_s']:.1f} s")
+    with _stdout_for_json(to_stdout) as json_out:
+        human = sys.stderr if to_stdout else sys.stdout
+
+        def say(*parts: Any) -> None:
+            print(*parts, file=human, flush=True)
+
+        t0 = time.perf_counter()
+        doc = run_bench(cfg, log=say)
+        doc["wall_s"] = time.perf_counter() - t0
+        say(format_table(doc))
+        text = json.dumps(public(doc), indent=2, allow_nan=True) + "\n"
+        if to_stdout:
+            json_out.write(text)
+        elif args.json is not None:
+            path = Path(args.json)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(text)
+            say(f"wrote {path}")
+        if args.out is not None:
+            for plot in write_plots(doc, args.out):
+                say(f"wrote {plot}")
+        say(f"benchmark wall time {doc['wall_s']:.1f} s")
     return 0

@@ -91,7 +91,7 @@ def test_repeats_pool_and_per_step_minimum() -> None:
         t = np.array(total_ms)
         return ClosedLoopRun(states=X, inputs=U, iterations=np.array([9, 3, 2, 2]),
                              success=np.ones(4, bool), linearize_ms=0.1 * t, solve_ms=0.8 * t,
-                             total_ms=t, slack=np.zeros(4))
+                             total_ms=t, slack=np.zeros(4), status=np.array(["solved"] * 4))
 
     rec = _loop_record(setup, "fake", [run([50.0, 1.0, 5.0, 3.0]), run([60.0, 4.0, 2.0, 3.0])],
                        cfg, None)
@@ -150,7 +150,8 @@ def tiny_doc() -> dict:
 
 
 RECORD_KEYS = {"agent", "backend", "step_ms", "phases_ms", "iterations", "deadline_misses",
-               "closed_loop_cost", "landed", "speedup", "cost_gap_pct"}
+               "closed_loop_cost", "landed", "speedup", "cost_gap_pct", "tail",
+               "speedup_quoted"}
 
 
 def test_json_schema_of_a_tiny_run(tiny_doc: dict) -> None:
@@ -172,12 +173,33 @@ def test_json_schema_of_a_tiny_run(tiny_doc: dict) -> None:
         assert {"median", "max"} == set(r["iterations"])
         assert r["closed_loop_cost"] > 0
         assert not any(k.startswith("_") for k in r)
+        tail = r["tail"]
+        # the tail counts the pooled steps of the statistics, classified by the run's flags
+        assert tail["of_steps"] == r["repeats"] * (r["steps"] - 1)
+        expected = ({"negotiating", "theta_moved", "cuts_resolved"} if r["loop"] == "scenario"
+                    else {"cuts_resolved"})
+        assert set(tail["where"]) == expected | {"none_of_these"}
+        assert len(tail["k"]) <= tail["steps_above"] <= tail["of_steps"]
+        assert all(0 < k < r["steps"] for k in tail["k"])
     for b in doc["baselines"]:
-        assert {"name", "agent", "step_ms", "closed_loop_cost", "landed"} <= set(b)
-        assert {"median", "p99"} <= set(b["step_ms"])
+        assert {"name", "agent", "step_ms", "closed_loop_cost", "landed", "family",
+                "constraints", "tail", "terminal_dropped_steps"} <= set(b)
+        assert {"median", "p99", "max"} <= set(b["step_ms"])
+        assert b["constraints"] and all(isinstance(c, str) for c in b["constraints"])
     if doc["baselines"]:
+        names = {b["name"] for b in doc["baselines"]}
+        assert {"ipopt_nmpc", "ipopt_nmpc_tol1e-06", "qpmpc_daqp"} <= names
+        qpmpc = next(b for b in doc["baselines"] if b["family"] == "qpmpc")
+        assert any("no speed norm" in c for c in qpmpc["constraints"])
         single = [r for r in doc["records"] if r["loop"] == "single-agent"]
         assert all("ipopt_nmpc" in r["speedup"] for r in single)
+        for r in single:
+            quoted = r["speedup_quoted"]["ipopt"]
+            assert quoted["ratio"] == min(r["speedup"][n] for n in names if "ipopt" in n)
+    threads = doc["machine"]["threads"]
+    assert threads["threads"] == 1 and threads["libraries"]
+    assert all(lib["num_threads_after"] == 1 for lib in threads["libraries"])
+    assert doc["anchor"]["skipped"] and doc["end_to_end"]["skipped"]
     assert [(r["N"], r["backend"]) for r in doc["scaling"]] == [(10, "osqp")]
     assert "step_ms_median" in doc["scaling"][0]
     assert "osqp" in format_table(tiny_doc)
@@ -191,10 +213,23 @@ def test_bench_command_rejects_unknown_backend(tmp_path: Path) -> None:
                        str(tmp_path / "b.json")])
 
 
+def test_bench_command_json_to_stdout_only(capfd: pytest.CaptureFixture[str]) -> None:
+    """``--json -``: stdout is exactly one JSON document; the table goes to stderr."""
+    code = bench_command(["nominal", "--duration", "0.3", "--backends", "osqp",
+                          "--horizons", "10", "--no-baselines", "--no-anchor",
+                          "--end-to-end-runs", "0", "--json", "-"])
+    out, err = capfd.readouterr()
+    doc = json.loads(out)
+    assert code == 0 and {r["backend"] for r in doc["records"]} == {"osqp"}
+    assert "step times in ms" in err and "benchmark wall time" in err
+    assert not Path("-").exists()
+
+
 def test_bench_command_writes_json(tmp_path: Path) -> None:
     out = tmp_path / "b.json"
     code = bench_command(["nominal", "--duration", "0.3", "--backends", "osqp",
-                          "--horizons", "10", "--no-baselines", "--json", str(out)])
+                          "--horizons", "10", "--no-baselines", "--no-anchor",
+                          "--end-to-end-runs", "0", "--json", str(out)])
     doc = json.loads(out.read_text())
     assert code == 0 and doc["baselines"] == [] and doc["baselines_note"]
     assert {r["backend"] for r in doc["records"]} == {"osqp"}
