@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 export MPLBACKEND := Agg
 
-.PHONY: demo test bench lint typecheck notebooks docs-figures clean
+.PHONY: demo test bench lint typecheck notebooks docs-figures docs-results clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -39,6 +39,10 @@ notebooks: $(STAMP)
 
 docs-figures: $(STAMP)
 	$(BIN)/python tools/docs_figures.py docs
+
+# docs/benchmark.md from the saved benchmark JSON (copy a run's --json output there first)
+docs-results: $(STAMP)
+	$(BIN)/python -m sim.bench.report docs/results/bench.json docs/benchmark.md
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .mypy_cache .ruff_cache

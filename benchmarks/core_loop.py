@@ -14,6 +14,7 @@ in-run reference. Each vehicle runs with the backend's defaults for it (OSQP has
 for the boat, :data:`ltv_mpc.solvers.osqp_.VEHICLE_SETTINGS`); ``osqp@generic`` runs OSQP with
 its generic defaults for both vehicles, so the boat/quadcopter ratio is printed for the same
 settings too. The first (cold-start) step is excluded from the statistics and reported apart.
+BLAS and OpenMP are pinned to one thread (:func:`sim.bench.threads.pinned_threads`).
 Each loop runs ``--repeats`` times from scratch, the backends interleaved (every backend once
 per round); the statistics pool the repeats, and, the loop being deterministic, the per-step
 minimum over the repeats gives the same figures with the machine's noise (other processes,
@@ -190,8 +191,11 @@ def main(argv: list[str] | None = None) -> int:
                              "generic defaults for both vehicles (no per-vehicle tuning)")
     parser.add_argument("--json", default=None)
     args = parser.parse_args(argv)
-    records = run_interleaved([Quadcopter(), Boat()], args.backends.split(","), args.steps,
-                              args.repeats)
+    from sim.bench.threads import pinned_threads
+
+    with pinned_threads(1):  # BLAS and OpenMP on one thread, as in `ltv-mpc bench`
+        records = run_interleaved([Quadcopter(), Boat()], args.backends.split(","), args.steps,
+                                  args.repeats)
     for r in sorted(records, key=lambda rec: rec["agent"] != "quadcopter"):
         a = r["approach"]
         mn = r.get("min_of_repeats", {}).get("step", {})

@@ -20,6 +20,17 @@ iterations at every step, ``step_ms_min_of_repeats`` takes per step the fastest 
 scaling
     The single-agent quadcopter loop for several horizons ``N`` (horizon ``N * dt``).
 
+anchor (optional)
+    TinyMPC beside OSQP on the hover-linearized quadcopter, in its own process
+    (:mod:`sim.bench.anchor`).
+end to end
+    Process wall times of ``ltv-mpc simulate`` and of IPOPT's closed loop
+    (:mod:`sim.bench.end_to_end`).
+
+BLAS and OpenMP are pinned to one thread for the whole run (:mod:`sim.bench.threads`, recorded
+in the machine block). Every record carries its ``tail`` (:mod:`sim.bench.tail`); the IPOPT
+baseline runs with the controller's slack weight at two tolerances and ratios are quoted
+against the faster (``speedup_quoted``); each baseline record lists its ``constraints``.
 Statistics exclude each loop's first step (the cold start, reported as ``first_step_ms``).
 The closed-loop cost is the paper's eq. 5 stage cost accumulated on the actual trajectory,
 ``sum_k dt (||x_k - x_bar_k||_Q^2 + ||u_k - u_bar_k||_R^2)`` with ``x_bar_k`` from the theta
@@ -634,10 +645,20 @@ def run_bench(cfg: BenchConfig, *, log: Any = print) -> dict[str, Any]:
     """
     from sim.bench.threads import pinned_threads, refresh
 
+    load_before = _loadavg()
     with pinned_threads(cfg.threads) as pinning:
         doc = _run_bench(cfg, log)
         doc["machine"]["threads"] = refresh(pinning)
+    doc["machine"]["loadavg"] = {"before": load_before, "after": _loadavg()}
     return doc
+
+
+def _loadavg() -> list[float] | None:
+    """The 1, 5 and 15 minute load averages (None where the platform has none)."""
+    try:
+        return [float(v) for v in os.getloadavg()]
+    except (AttributeError, OSError):
+        return None
 
 
 def _scenario_file(scenario: Any, directory: Path) -> str:
@@ -676,7 +697,8 @@ def _child_records(cfg: BenchConfig, records: list[dict[str, Any]], log: Any,
             t0 = time.perf_counter()
             try:
                 e2e = {"skipped": False, **end_to_end_record(path, path, steps,
-                                                             cfg.end_to_end_runs, env=env)}
+                                                             cfg.end_to_end_runs, env=env),
+                       "scenario": cfg.scenario.name}
             except (RuntimeError, OSError) as exc:
                 e2e = {"skipped": True, "reason": str(exc)}
             log(f"end to end ({cfg.end_to_end_runs} runs each): "

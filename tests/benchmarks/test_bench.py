@@ -233,3 +233,29 @@ def test_bench_command_writes_json(tmp_path: Path) -> None:
     doc = json.loads(out.read_text())
     assert code == 0 and doc["baselines"] == [] and doc["baselines_note"]
     assert {r["backend"] for r in doc["records"]} == {"osqp"}
+
+
+def test_report_renders_the_json(tiny_doc: dict) -> None:
+    """The page's figures are the JSON's, formatted; skipped records say why."""
+    from sim.bench.report import render_markdown
+
+    doc = json.loads(json.dumps(public(tiny_doc)))
+    md = render_markdown(doc, "tiny.json")
+    for heading in ("### Machine", "### Scenario loop", "### Single-agent loop",
+                    "### What each baseline solves", "### Anchor", "### End to end"):
+        assert heading in md
+    for r in doc["records"]:
+        st = r["step_ms"]
+        assert (f"| {r['agent']} | {r['backend']} | {st['median']:.2f} | {st['p90']:.2f} | "
+                f"{st['p99']:.2f} | {st['max']:.2f} |") in md
+    assert doc["anchor"]["reason"] in md and doc["end_to_end"]["reason"] in md
+
+
+def test_docs_benchmark_page_is_generated_from_the_saved_json() -> None:
+    """docs/benchmark.md is `make docs-results` of docs/results/bench.json, not typed."""
+    from sim.bench.report import render_markdown
+
+    root = Path(__file__).resolve().parents[2]
+    source = "docs/results/bench.json"
+    doc = json.loads((root / source).read_text())
+    assert (root / "docs" / "benchmark.md").read_text() == render_markdown(doc, source)
