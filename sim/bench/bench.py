@@ -680,8 +680,10 @@ def _child_records(cfg: BenchConfig, records: list[dict[str, Any]], log: Any,
     from sim.bench.threads import pinned_env
 
     env = pinned_env(cfg.threads)
-    anchor: dict[str, Any] = {"skipped": True, "reason": "not requested (--no-anchor)"}
-    e2e: dict[str, Any] = {"skipped": True, "reason": "not requested (--no-end-to-end)"}
+    anchor: dict[str, Any] = {"skipped": True,
+                              "reason": "not requested (--no-anchor or --no-baselines)"}
+    e2e: dict[str, Any] = {"skipped": True, "reason": "not requested (--end-to-end-runs 0 "
+                                                      "or --no-baselines)"}
     with tempfile.TemporaryDirectory(prefix="ltv-mpc-bench-") as tmp:
         path = _scenario_file(cfg.scenario, Path(tmp))
         if cfg.anchor:
@@ -914,7 +916,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", nargs="?", default="nominal",
                    help="built-in scenario name or TOML file (default nominal)")
     p.add_argument("--quick", action="store_true",
-                   help="core backends and one qpsolvers backend, short loops (< 60 s)")
+                   help="core backends and one qpsolvers backend, short loops, 2 end-to-end runs")
     p.add_argument("--json", metavar="FILE",
                    help="write the results as JSON ('-' for stdout: JSON only there, the "
                         "table and progress lines go to stderr)")
@@ -923,7 +925,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--horizons", type=_int_list,
                    help="comma-separated horizons N for the scaling (default 10,20,30,50,80)")
     p.add_argument("--duration", type=float, help="override the scenario duration, in s")
-    p.add_argument("--no-baselines", action="store_true", help="skip IPOPT and qpmpc")
+    p.add_argument("--no-baselines", action="store_true",
+                   help="skip IPOPT and qpmpc, the TinyMPC anchor and the end-to-end record")
     p.add_argument("--repeats", type=int_at_least(1), default=None,
                    help="runs of each scenario and single-agent loop, interleaved and pooled "
                         "(default 3, 1 with --quick)")
@@ -965,9 +968,10 @@ def config_from_args(args: argparse.Namespace) -> BenchConfig:
                        baselines=not args.no_baselines,
                        scaling_backends=("osqp",) if args.quick else ("osqp", "clarabel"),
                        repeats=args.repeats or (1 if args.quick else 3),
-                       anchor=not args.no_anchor,
-                       end_to_end_runs=(args.end_to_end_runs if args.end_to_end_runs is not None
-                                        else (2 if args.quick else 3)))
+                       anchor=not (args.no_anchor or args.no_baselines),
+                       end_to_end_runs=0 if args.no_baselines else (
+                           args.end_to_end_runs if args.end_to_end_runs is not None
+                           else (2 if args.quick else 3)))
 
 
 @contextlib.contextmanager

@@ -55,8 +55,9 @@ tail is tracked from run to run.
 
 **Run it.** `make bench` (JSON and plots in `runs/bench/`), or `ltv-mpc bench [SCENARIO]
 --quick`, `--backends osqp,clarabel`, `--horizons 10,30`, `--json FILE` (`-` for stdout: only
-the JSON goes there, the table to stderr), `--out DIR`, `--no-baselines`, `--no-anchor`,
-`--end-to-end-runs R`, `--duration S`, `--repeats R`. This page: `make docs-results` renders
+the JSON goes there, the table to stderr), `--out DIR`, `--no-baselines` (also skips the
+anchor and the end-to-end record), `--no-anchor`, `--end-to-end-runs R`, `--duration S`,
+`--repeats R`. This page: `make docs-results` renders
 `docs/results/bench.json` (copy a run's JSON there first).
 """
 

@@ -228,11 +228,13 @@ def test_bench_command_json_to_stdout_only(capfd: pytest.CaptureFixture[str]) ->
 def test_bench_command_writes_json(tmp_path: Path) -> None:
     out = tmp_path / "b.json"
     code = bench_command(["nominal", "--duration", "0.3", "--backends", "osqp",
-                          "--horizons", "10", "--no-baselines", "--no-anchor",
-                          "--end-to-end-runs", "0", "--json", str(out)])
+                          "--horizons", "10", "--no-baselines", "--json", str(out)])
     doc = json.loads(out.read_text())
     assert code == 0 and doc["baselines"] == [] and doc["baselines_note"]
     assert {r["backend"] for r in doc["records"]} == {"osqp"}
+    # --no-baselines skips the anchor and the end-to-end record too, saying so
+    assert doc["anchor"]["skipped"] and "--no-baselines" in doc["anchor"]["reason"]
+    assert doc["end_to_end"]["skipped"] and "--no-baselines" in doc["end_to_end"]["reason"]
 
 
 def test_report_renders_the_json(tiny_doc: dict) -> None:
