@@ -11,7 +11,7 @@ and the solve), over the whole loop and over the approach alone (until the outpu
 0.1 m of theta; after that the vehicle holds its position and most steps take one or two ADMM
 iterations). The ``osqp_fresh`` backend sets OSQP up afresh at every step: the naive path, the
 in-run reference. Each vehicle runs with the backend's defaults for it (OSQP has settings tuned
-for the boat, :data:`ltv_mpc.solvers.osqp_.VEHICLE_SETTINGS`); ``osqp@generic`` runs OSQP with
+for the boat, ``Boat.solver_settings``); ``osqp@generic`` runs OSQP with
 its generic defaults for both vehicles, so the boat/quadcopter ratio is printed for the same
 settings too. The first (cold-start) step is excluded from the statistics and reported apart.
 Each loop runs ``--repeats`` times from scratch, the backends interleaved (every backend once
@@ -38,7 +38,7 @@ import numpy as np
 from ltv_mpc import MPC, Boat, Quadcopter, available_backends
 from ltv_mpc.discretize import rollout
 from ltv_mpc.errors import bad_value
-from ltv_mpc.solvers import make_backend, vehicle_settings
+from ltv_mpc.solvers import make_backend, model_settings
 
 WEIGHTS = {"quadcopter": ([30, 30, 6, 1, 1, 1, 1, 1, 1], [1, 1, 1, 1]),
            "boat": ([5, 5, 1, 1, 1, 1], [1, 1, 1])}
@@ -63,11 +63,12 @@ def _stats(arr: np.ndarray) -> dict[str, dict[str, float]]:
     return out
 
 
-def backend_settings(label: str, kind: str) -> tuple[str, dict[str, Any]]:
-    """The solver and settings of a backend label for vehicle ``kind``.
+def backend_settings(label: str, model: Any) -> tuple[str, dict[str, Any]]:
+    """The solver and settings of a backend label for a vehicle (a model or its class).
 
     ``NAME`` runs the backend with its defaults for the vehicle (its tuned settings, if it has
-    any: :func:`ltv_mpc.solvers.vehicle_settings`); ``NAME@generic`` runs it with the backend's
+    any: ``model.solver_settings``, :func:`ltv_mpc.solvers.model_settings`);
+    ``NAME@generic`` runs it with the backend's
     generic defaults for every vehicle (the tuned keys set back to them), the like-for-like
     reference.
     """
@@ -77,7 +78,7 @@ def backend_settings(label: str, kind: str) -> tuple[str, dict[str, Any]]:
     if not variant:
         return solver, {}
     generic = make_backend(solver).settings
-    tuned = vehicle_settings(solver, kind)
+    tuned = model_settings(solver, model)
     missing = sorted(set(tuned) - set(generic))
     if missing:  # the tuned value would stay: "generic" would not be generic
         raise bad_value("backends", label,
@@ -99,7 +100,7 @@ def _lockstep(models: list[Any], backend: str, steps: int,
     mpcs, xs, targets = [], [], []
     for model in models:
         Q, R = WEIGHTS[model.kind]
-        solver, settings = backend_settings(backend, model.kind)
+        solver, settings = backend_settings(backend, model)
         mpcs.append(MPC(model, horizon=3.0, dt=0.1, Q=Q, R=R, solver=solver,
                         solver_settings=settings))
         x = np.zeros(model.nx)

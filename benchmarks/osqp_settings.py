@@ -2,7 +2,7 @@
 
 Each candidate (a JSON object of OSQP settings, optionally with ``"options"`` for
 :class:`ltv_mpc.MPCOptions`) applies to one vehicle (``--agent``, default the quadcopter), over
-that vehicle's defaults (:data:`ltv_mpc.solvers.osqp_.VEHICLE_SETTINGS`, so ``{}`` is what the
+that vehicle's defaults (``Model.solver_settings``, so ``{}`` is what the
 vehicle runs with), and runs two closed loops of it with ``solver="osqp"``:
 
 * the benchmark's single-agent loop of ``nominal`` (40 steps from the scenario's start toward
@@ -42,7 +42,8 @@ import numpy as np
 
 from ltv_mpc import MPC
 from ltv_mpc.discretize import rollout
-from ltv_mpc.solvers import vehicle_settings
+from ltv_mpc.models import Boat, Quadcopter
+from ltv_mpc.solvers import model_settings
 
 
 def _lockstep(mpcs: list[MPC], x0: np.ndarray, theta: np.ndarray,
@@ -141,6 +142,10 @@ def _wind(settings: dict[str, Any], agent: str, scenario: Any) -> dict[str, Any]
             else float(run.summary["landing_offset_xy"])}
 
 
+#: The vehicles by kind, for the tuned settings of the one the candidates apply to.
+_MODELS = {cls.kind: cls for cls in (Quadcopter, Boat)}
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run every candidate on both loops and print one line per candidate, loop and round."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -152,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     candidates = [json.loads(c) for c in args.candidates]
     print(f"# {args.agent}: candidates over its defaults, DEFAULT_SETTINGS updated with "
-          f"{json.dumps(vehicle_settings('osqp', args.agent))}", flush=True)
+          f"{json.dumps(model_settings('osqp', _MODELS[args.agent]))}", flush=True)
     rounds: dict[tuple[str, int], list[dict[str, Any]]] = {}
     for rnd in range(args.repeats):
         for name, model, x0, theta, steps, (Q, R) in loops(args.agent):

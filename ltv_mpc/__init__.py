@@ -4,9 +4,14 @@
 >>> mpc = MPC(Quadcopter(), horizon=3.0, dt=0.1, Q=[30, 30, 6, 1, 1, 1, 1, 1, 1],
 ...           R=[1, 1, 1, 1], solver="osqp")                      # doctest: +SKIP
 >>> plan = mpc.solve(x0, theta)                                     # doctest: +SKIP
+
+The controller's names (``MPC``, ``MPCOptions``, ``Plan``, ``TerminalReport``, ``paper_cost``)
+are loaded on first access (PEP 562), so that ``import ltv_mpc.models`` from a lower layer
+(``terminal_sets``) does not import the controller (layer 3).
 """
 
-from ltv_mpc.controller import MPC, MPCOptions, Plan, TerminalReport, paper_cost
+from typing import TYPE_CHECKING, Any
+
 from ltv_mpc.errors import (
     ConfigError,
     DimensionError,
@@ -17,7 +22,22 @@ from ltv_mpc.errors import (
 from ltv_mpc.models import Boat, Model, NormConstraint, Quadcopter
 from ltv_mpc.solvers import SolveStatus, available_backends, known_backends
 
+if TYPE_CHECKING:
+    from ltv_mpc.controller import MPC, MPCOptions, Plan, TerminalReport, paper_cost
+
 __version__ = "0.1.0"
+
+_CONTROLLER_NAMES = ("MPC", "MPCOptions", "Plan", "TerminalReport", "paper_cost")
+
+
+def __getattr__(name: str) -> Any:
+    """The controller's names, imported on first access (PEP 562)."""
+    if name in _CONTROLLER_NAMES:
+        import ltv_mpc.controller as controller
+
+        return getattr(controller, name)
+    raise AttributeError(f"module 'ltv_mpc' has no attribute {name!r}")
+
 
 __all__ = [
     "MPC",

@@ -7,6 +7,7 @@ matching builtin so that ``except ValueError`` keeps working.
 from __future__ import annotations
 
 import math
+import numbers
 
 
 class LtvMpcError(Exception):
@@ -44,7 +45,15 @@ def bad_value(field: str, value: object, expected: str) -> ConfigError:
     expected
         What was expected, in words.
     """
-    return ConfigError(f"{field}: got {value!r}, expected {expected}")
+    return ConfigError(f"{field}: got {abbreviated(value)}, expected {expected}")
+
+
+def abbreviated(value: object, limit: int = 60) -> str:
+    """``repr(value)`` cut to at most ``limit`` characters (with an ellipsis when cut)."""
+    text = repr(value)
+    if len(text) <= limit:
+        return text
+    return text[: limit - 3] + "..."
 
 
 _FIELD_KINDS = {
@@ -82,8 +91,9 @@ def check_fields(obj: object, names: tuple[str, ...], kind: str, *, prefix: str 
             continue
         expected, ok = _FIELD_KINDS[kind]
         try:
-            good = not isinstance(value, bool) and ok(float(value))
-        except (TypeError, ValueError):
+            good = (isinstance(value, numbers.Real) and not isinstance(value, bool)
+                    and ok(float(value)))
+        except (TypeError, ValueError, OverflowError):
             good = False
         if not good:
             raise bad_value(f"{prefix}{name}", value, expected)

@@ -11,7 +11,7 @@ one CSV row per run plus a summary (:func:`run_campaign`). What is drawn, per ru
   direction uniform;
 * network faults: ``delay_steps`` uniform in 0..``max_delay_steps``, ``loss`` uniform in
   [0, ``max_loss``], ``duplicate`` uniform in [0, ``max_duplicate``], the run's seed;
-* with probability ``fault_probability`` injected QP failures (:mod:`ltv_mpc.faults`), one
+* with probability ``fault_probability`` injected QP failures (:mod:`sim.faults`), one
   solve in 5 or in 10.
 
 The work goes through an :class:`Executor` (``map_unordered(fn, items)`` yielding
@@ -39,9 +39,9 @@ from typing import IO, Any, Protocol
 import numpy as np
 
 from ltv_mpc.errors import bad_value, check_fields
-from ltv_mpc.faults import FaultConfig
 from sim import results
 from sim.channel import NetworkConfig
+from sim.faults import FaultConfig
 from sim.scenario import AgentSpec, Scenario, WindSpec, dumps
 
 #: Columns of ``campaign.csv``, in order.

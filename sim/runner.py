@@ -39,12 +39,12 @@ from typing import Any
 import numpy as np
 
 from ltv_mpc.errors import bad_value
-from ltv_mpc.faults import inject_faults
 from ltv_mpc.models.base import FloatArray, Model
 from sim import results
 from sim.agent import Agent, AgentReport, Observation, build_controller, make_model
 from sim.channel import Channel, Message, PeriodicBaseline
 from sim.disturbances import AgentDisturbance, Gust, Term, Wind
+from sim.faults import inject_faults
 from sim.plant import plant_step
 from sim.rendezvous import ThetaSet, initial_theta, on_platform
 from sim.scenario import AgentSpec, Scenario, dumps, initial_state
@@ -144,8 +144,8 @@ def run_scenario(scenario: Scenario, *, solver: str | None = None, terminal: str
         Called with a :class:`StepInfo` after every step.
     solver_settings
         Backend settings for every agent's MPC (e.g. OSQP's), overriding its defaults (for
-        each vehicle the backend's defaults for that vehicle, see
-        :func:`ltv_mpc.solvers.vehicle_settings`).
+        each vehicle the backend's defaults for that vehicle, ``Model.solver_settings``, see
+        :func:`ltv_mpc.solvers.make_backend`).
     settings_by_kind
         Backend settings per vehicle kind (``{"boat": {...}}``), applied over
         ``solver_settings`` to the agents of that kind only. Neither is part of the scenario

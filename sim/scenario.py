@@ -45,7 +45,7 @@ A scenario file::
     seed = 0
     resend = "none"             # or "ack": versions, acknowledgements, resends (sim.channel)
     resend_after = 3            # steps without every ack before a resend
-    [faults]                    # optional: injected QP failures (ltv_mpc.faults), per agent
+    [faults]                    # optional: injected QP failures (sim.faults), per agent
     every = 5                   # one solve in 5 fails
     seed = 0                    # agent i uses seed + i
     mode = "failed"             # "failed" | "max_iterations" | "infeasible" | "non_finite"
@@ -76,10 +76,10 @@ from typing import Any
 import numpy as np
 
 from ltv_mpc.errors import ConfigError
-from ltv_mpc.faults import FaultConfig
 from ltv_mpc.models.base import FloatArray, Model
 from sim.agent import make_model
 from sim.channel import NetworkConfig
+from sim.faults import FaultConfig
 from sim.rendezvous import ALPHA_POLICIES
 
 KINDS = ("quadcopter", "boat")

@@ -13,12 +13,16 @@ from terminal_sets.ellipsoid import (
     whitening,
 )
 from terminal_sets.ingredients import (
+    Stabilizability,
     TerminalIngredients,
     discrete_riccati_weight,
     kappa_bound,
     lqr_gain,
     lyapunov_weight,
+    pbh_stabilizable,
+    stabilizability,
     steady_state_linearization,
+    zero_order_hold,
 )
 from terminal_sets.verify import (
     PolytopeReport,
@@ -32,6 +36,7 @@ __all__ = [
     "InnerPolytope",
     "PolytopeReport",
     "SimulationReport",
+    "Stabilizability",
     "TerminalIngredients",
     "check_inner_polytope",
     "compute_terminal_ingredients",
@@ -46,8 +51,11 @@ __all__ = [
     "lyapunov_weight",
     "max_decrease",
     "p_norm",
+    "pbh_stabilizable",
     "simulate_terminal_set",
+    "stabilizability",
     "steady_state_linearization",
     "tangent_cut",
     "whitening",
+    "zero_order_hold",
 ]

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ltv_mpc.errors import ConfigError, DimensionError, bad_value
-from ltv_mpc.models.base import FloatArray, Model
+from ltv_mpc.errors import ConfigError, bad_value
+from ltv_mpc.models.base import Model
+from ltv_mpc.validation import weight_matrix
 from terminal_sets import cache
 from terminal_sets.alpha import (
     VARIANTS,
@@ -20,36 +21,11 @@ from terminal_sets.ingredients import (
     kappa_bound,
     lqr_gain,
     lyapunov_weight,
+    stabilizability,
     steady_state_linearization,
 )
 
 DEFAULT_N_STARTS = 16
-
-
-def weight_matrix(name: str, value: ArrayLike, n: int) -> FloatArray:
-    """Check that ``value`` is a finite symmetric positive-definite (n, n) matrix.
-
-    Raises
-    ------
-    DimensionError
-        If the shape is not (n, n).
-    ConfigError
-        If an entry is not finite, or the matrix is not symmetric or not positive definite.
-    """
-    M = np.asarray(value, dtype=float)
-    if M.shape != (n, n):
-        raise DimensionError(f"{name}: got shape {M.shape}, expected ({n}, {n})")
-    if not np.all(np.isfinite(M)):
-        raise ConfigError(f"{name}: got non-finite entries, expected a finite matrix")
-    asym = float(np.max(np.abs(M - M.T)))
-    if asym > 1e-10 * max(1.0, float(np.max(np.abs(M)))):
-        raise ConfigError(f"{name}: got an asymmetric matrix (max |M - M^T| = {asym:.3g}), "
-                          "expected a symmetric matrix")
-    eig_min = float(np.min(np.linalg.eigvalsh(0.5 * (M + M.T))))
-    if eig_min <= 0.0:
-        raise ConfigError(f"{name}: got smallest eigenvalue {eig_min:.6g}, "
-                          "expected a positive-definite matrix")
-    return 0.5 * (M + M.T)
 
 
 def resolve_kappa(kappa: float | None, kappa_fraction: float, bound: float) -> float:
@@ -128,6 +104,10 @@ def compute_terminal_ingredients(model: Model, Q: ArrayLike, R: ArrayLike, *,
     if isinstance(n_starts, bool) or not isinstance(n_starts, int | np.integer) or n_starts < 1:
         raise bad_value("n_starts", n_starts, "an integer >= 1")
     A, B = steady_state_linearization(model)
+    check = stabilizability(model)
+    if not check.stabilizable:
+        raise ConfigError(f"{model.kind}: {check.reason}, so it has no terminal ingredients; "
+                          "expected a stabilizable model (or terminal=\"none\" in MPC)")
     K = lqr_gain(model, Qm, Rm)
     bound = kappa_bound(A, B, K)
     kappa_value = resolve_kappa(kappa, kappa_fraction, bound)

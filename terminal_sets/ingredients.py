@@ -11,6 +11,7 @@ set serves every theta), ``xdot = A x + B u``:
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import control
 import numpy as np
@@ -64,6 +65,66 @@ def steady_state_linearization(model: Model) -> tuple[FloatArray, FloatArray]:
     x_bar, u_bar = model.steady_state(np.zeros(3))
     A, B = model.jacobians(x_bar, u_bar)
     return A, B
+
+
+class Stabilizability(NamedTuple):
+    """Outcome of :func:`stabilizability`: whether the pair is stabilizable, and why not."""
+
+    stabilizable: bool
+    reason: str
+
+
+def pbh_stabilizable(A: FloatArray, B: FloatArray, *, discrete: bool,
+                     tol: float = 1e-9) -> tuple[bool, complex | None]:
+    """PBH rank test: ``rank [lambda I - A, B] = n`` at every eigenvalue that is not stable.
+
+    Unstable means ``|lambda| >= 1`` for a discrete-time pair, ``Re lambda >= 0`` for a
+    continuous-time one (the marginal ones included: they need feedback too).
+
+    Returns
+    -------
+    tuple
+        Whether the pair is stabilizable, and the first eigenvalue whose mode the inputs cannot
+        reach (``None`` when stabilizable).
+    """
+    n = A.shape[0]
+    scale = max(1.0, float(np.linalg.norm(A, 2)), float(np.linalg.norm(B, 2)))
+    for lam in np.linalg.eigvals(A):
+        unstable = abs(lam) >= 1.0 - tol if discrete else lam.real >= -tol
+        if not unstable:
+            continue
+        M = np.hstack([lam * np.eye(n) - A, B.astype(complex)])
+        if np.linalg.svd(M, compute_uv=False)[-1] <= tol * scale * n:
+            return False, complex(lam)
+    return True, None
+
+
+def zero_order_hold(A: FloatArray, B: FloatArray, dt: float) -> tuple[FloatArray, FloatArray]:
+    """Discretize ``xdot = A x + B u`` with a zero-order hold of ``dt`` seconds."""
+    n, m = B.shape
+    M = np.zeros((n + m, n + m))
+    M[:n, :n], M[:n, n:] = A, B
+    E = scipy.linalg.expm(dt * M)
+    return E[:n, :n], E[:n, n:]
+
+
+def stabilizability(model: Model, dt: float | None = None) -> Stabilizability:
+    """Whether the linearization of ``model`` at its steady state (theta = 0) is stabilizable.
+
+    With ``dt`` the PBH test runs on the sampled pair (zero-order hold of ``dt`` seconds, the
+    pair the MPC sees to within the RK4 error), otherwise on the continuous-time pair. Terminal
+    ingredients (an LQR gain, a Lyapunov weight) exist only for a stabilizable pair.
+    """
+    A, B = steady_state_linearization(model)
+    if dt is not None:
+        A, B = zero_order_hold(A, B, dt)
+    ok, lam = pbh_stabilizable(A, B, discrete=dt is not None)
+    if ok:
+        return Stabilizability(True, "")
+    where = "sampled " if dt is not None else ""
+    return Stabilizability(False, f"the {where}linearization of {model.kind} at rest is not "
+                                  f"stabilizable (its mode at eigenvalue {lam.real:.6g} is "
+                                  "out of reach of the inputs)" if lam is not None else "")
 
 
 def lqr_gain(model: Model, Q: FloatArray, R: FloatArray) -> FloatArray:

@@ -2,14 +2,16 @@
 
 from ltv_mpc.solvers.base import (
     Backend,
+    BackendInfo,
     SolveResult,
     SolveStatus,
     available_backends,
     backend_info,
     known_backends,
     make_backend,
-    vehicle_settings,
+    model_settings,
+    register,
 )
 
-__all__ = ["Backend", "SolveResult", "SolveStatus", "available_backends", "backend_info",
-           "known_backends", "make_backend", "vehicle_settings"]
+__all__ = ["Backend", "BackendInfo", "SolveResult", "SolveStatus", "available_backends",
+           "backend_info", "known_backends", "make_backend", "model_settings", "register"]

@@ -15,13 +15,14 @@ import enum
 import importlib.util
 import logging
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Protocol
 
-from ltv_mpc.errors import SolverNotFound
+from ltv_mpc.errors import SolverNotFound, abbreviated
 from ltv_mpc.models.base import FloatArray
 from ltv_mpc.qp.assemble import QPProblem
 from ltv_mpc.qp.fused import all_finite
+from ltv_mpc.validation import settings_mapping
 
 logger = logging.getLogger(__name__)
 
@@ -112,25 +113,48 @@ class Backend(Protocol):
 
 @dataclass(frozen=True)
 class BackendInfo:
-    """Registry entry: how to build a backend and which extra installs it.
+    """Registry entry: how to build a backend and how to install it.
 
-    ``vehicle_settings`` maps a model's ``kind`` to settings tuned for that vehicle's QP; they
-    override the backend's defaults key by key for that vehicle, and the caller's settings
-    override both. The backend built by ``factory`` must expose its effective settings as
-    ``settings`` (see :class:`Backend`).
+    The backend built by ``factory`` must expose its effective settings as ``settings`` (see
+    :class:`Backend`). Per-vehicle tuning is not kept here: it is the model's
+    ``solver_settings`` (see :func:`make_backend`).
+
+    Attributes
+    ----------
+    name
+        The name of ``MPC(solver=...)``.
+    factory
+        ``factory(name, settings) -> Backend``.
+    module
+        The Python module the backend imports (checked with ``importlib.util.find_spec``).
+    extra
+        The extra of ``ltv-mpc`` that installs it (a key of ``[project.optional-dependencies]``
+        in ``pyproject.toml``), or ``None`` when there is none.
+    conic
+        Whether the backend takes exact second-order cones.
+    package
+        The PyPI package that provides ``module`` (the hint when there is no extra).
     """
 
     name: str
     factory: Callable[[str, Mapping[str, Any]], Backend]
     module: str
-    extra: str
+    extra: str | None
     conic: bool
-    vehicle_settings: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    package: str = ""
+
+    @property
+    def install_hint(self) -> str:
+        """The command that installs this backend's package."""
+        if self.extra is not None:
+            return f"pip install 'ltv-mpc[{self.extra}]'"
+        return f"pip install {self.package or self.module}"
 
 
 _REGISTRY: dict[str, BackendInfo] = {}
 
-#: qpsolvers backends we support and test, with the PyPI module that provides each.
+#: qpsolvers backends we support and test: the module each imports, and the extra of
+#: ``ltv-mpc`` that installs it (``None``: no extra, the hint is ``pip install <package>``).
 QPSOLVERS_BACKENDS: dict[str, str] = {
     "piqp": "piqp",
     "daqp": "daqp",
@@ -151,20 +175,43 @@ QPSOLVERS_BACKENDS: dict[str, str] = {
     "osqp_qpsolvers": "osqp",
 }
 
+#: The extras of ``pyproject.toml`` that install a qpsolvers backend (a test checks them).
+QPSOLVERS_EXTRAS: dict[str, str] = {
+    "piqp": "piqp", "daqp": "daqp", "proxqp": "proxqp", "highs": "highs",
+    "quadprog": "quadprog", "scs": "scs", "ecos": "ecos", "clarabel_qp": "clarabel",
+    "osqp_qpsolvers": "osqp",
+}
+
+#: Extra for the names that are not in the registry: the bundle of the supported solvers.
+ALL_SOLVERS_EXTRA = "solvers"
+
 
 def register(info: BackendInfo) -> None:
-    """Add a backend to the registry (used by the backend modules)."""
+    """Add a backend to the registry (the built-ins are registered first, whatever the order)."""
+    _ensure_registered()
     _REGISTRY[info.name] = info
 
 
+_BUILTINS_REGISTERED = False
+
+
 def _ensure_registered() -> None:
-    if _REGISTRY:
+    """Register the built-in backends once (a user's :func:`register` call does not skip it)."""
+    global _BUILTINS_REGISTERED
+    if _BUILTINS_REGISTERED:
         return
+    _BUILTINS_REGISTERED = True
     from ltv_mpc.solvers import clarabel_, osqp_, qpsolvers_
 
-    osqp_.register_backend()
-    clarabel_.register_backend()
-    qpsolvers_.register_backends()
+    builtin: dict[str, BackendInfo] = {}
+    for module in (osqp_, clarabel_):
+        for info in module.backend_infos():
+            builtin[info.name] = info
+    for info in qpsolvers_.backend_infos():
+        builtin[info.name] = info
+    # the user's entries registered before this call keep precedence over built-ins of that name
+    for name, info in builtin.items():
+        _REGISTRY.setdefault(name, info)
 
 
 def known_backends() -> tuple[str, ...]:
@@ -181,59 +228,62 @@ def available_backends() -> tuple[str, ...]:
 
 
 def backend_info(name: str) -> BackendInfo:
-    """Look a backend up, raising :class:`SolverNotFound` when unknown or not installed."""
+    """Look a backend up, raising :class:`SolverNotFound` when unknown or not installed.
+
+    Both messages end with a true install hint: the backend's extra of ``ltv-mpc`` (or its
+    PyPI package when it has no extra), or for an unknown name the bundle of supported solvers.
+    """
     _ensure_registered()
-    info = _REGISTRY.get(name)
+    info = _REGISTRY.get(name) if isinstance(name, str) else None
     if info is None:
         raise SolverNotFound(
-            f"solver: got {name!r}, expected one of {', '.join(sorted(_REGISTRY))}")
+            f"solver: got {abbreviated(name)}, expected one of {', '.join(sorted(_REGISTRY))} "
+            f"(more solvers: pip install 'ltv-mpc[{ALL_SOLVERS_EXTRA}]')")
     if importlib.util.find_spec(info.module) is None:
         raise SolverNotFound(
-            f"solver {name!r} needs the Python package {info.module!r}: "
-            f"pip install 'ltv-mpc[{info.extra}]'")
+            f"solver {name!r} needs the Python package {info.module!r}: {info.install_hint}")
     return info
 
 
-def vehicle_settings(name: str, kind: str | None) -> dict[str, Any]:
-    """The settings of backend ``name`` tuned for a vehicle.
+def model_settings(name: str, model: Any) -> dict[str, Any]:
+    """The settings of backend ``name`` tuned for a vehicle: ``model.solver_settings[name]``.
 
     Parameters
     ----------
     name
         Backend name, as for ``MPC(solver=...)``.
-    kind
-        The model's ``kind`` (``"quadcopter"``, ``"boat"``, ...); ``None`` for none.
+    model
+        A model instance or class (anything with a ``solver_settings`` mapping), or ``None``.
 
     Returns
     -------
     dict
         A new dict of the settings that override the backend's defaults for that vehicle;
-        empty when the backend has none for it (a custom model's kind, for instance).
+        empty when the model has none for this backend.
 
     Raises
     ------
     SolverNotFound
         If ``name`` is unknown or its package is not installed.
     """
-    info = backend_info(name)
-    if kind is None:
-        return {}
-    return dict(info.vehicle_settings.get(kind, {}))
+    backend_info(name)
+    tuned = getattr(model, "solver_settings", None) or {}
+    return dict(tuned.get(name, {}))
 
 
 def make_backend(name: str, settings: Mapping[str, Any] | None = None, *,
-                 kind: str | None = None) -> Backend:
-    """Build the backend ``name``.
+                 model: Any = None) -> Backend:
+    """Build the backend ``name``: its defaults, then the model's settings, then the caller's.
 
     Parameters
     ----------
     name
         Backend name, as for ``MPC(solver=...)``.
     settings
-        Solver settings; they override, key by key, the vehicle's tuned settings, which
-        override the backend's defaults.
-    kind
-        The model's ``kind``, which selects the vehicle's tuned settings (none if ``None``).
+        Solver settings; they override, key by key, the model's tuned settings for this backend
+        (``model.solver_settings[name]``), which override the backend's defaults.
+    model
+        The vehicle model (instance or class) whose ``solver_settings`` apply; ``None``: none.
 
     Returns
     -------
@@ -244,10 +294,13 @@ def make_backend(name: str, settings: Mapping[str, Any] | None = None, *,
     ------
     SolverNotFound
         If ``name`` is unknown or its package is not installed.
+    ConfigError
+        If ``settings`` is not a mapping of setting names.
     """
     info = backend_info(name)
-    tuned = dict(info.vehicle_settings.get(kind, {})) if kind is not None else {}
+    caller = settings_mapping("solver_settings", settings)
+    tuned = model_settings(name, model)
     if tuned:
-        logger.debug("%s for %s: tuned settings %s, caller's %s", name, kind, tuned,
-                     dict(settings or {}))
-    return info.factory(name, {**tuned, **(settings or {})})
+        logger.debug("%s for %s: tuned settings %s, caller's %s", name,
+                     getattr(model, "kind", model), tuned, caller)
+    return info.factory(name, {**tuned, **caller})

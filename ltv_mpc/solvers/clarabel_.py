@@ -16,9 +16,10 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+from ltv_mpc.errors import bad_value
 from ltv_mpc.models.base import FloatArray
 from ltv_mpc.qp.assemble import QPProblem
-from ltv_mpc.solvers.base import BackendInfo, SolveResult, SolveStatus, checked, register
+from ltv_mpc.solvers.base import BackendInfo, SolveResult, SolveStatus, checked
 
 DEFAULT_SETTINGS: dict[str, Any] = {
     "verbose": False,
@@ -73,12 +74,20 @@ class ClarabelBackend:
         self._cones = [self._clarabel.ZeroConeT(eq.size),
                        self._clarabel.NonnegativeConeT(up.size + lo.size), *cones]
         self._fill(problem)
+        self._solver = self._clarabel.DefaultSolver(lay.P, problem.q, Ac, self._b, self._cones,
+                                                    self._settings())
+        problem.P_changed = problem.A_changed = False
+
+    def _settings(self) -> Any:
+        """Clarabel's settings object, a bad key or value a one-line error naming it."""
         settings = self._clarabel.DefaultSettings()
         for key, value in self.settings.items():
-            setattr(settings, key, value)
-        self._solver = self._clarabel.DefaultSolver(lay.P, problem.q, Ac, self._b, self._cones,
-                                                    settings)
-        problem.P_changed = problem.A_changed = False
+            try:
+                setattr(settings, key, value)
+            except (AttributeError, TypeError, ValueError, OverflowError):
+                raise bad_value(f"solver_settings[{key!r}]", value,
+                                "a setting Clarabel knows, of its type") from None
+        return settings
 
     def _cone_rows(self, problem: QPProblem) -> tuple[sp.csc_matrix, list[Any]]:
         """Rows of the cones; placeholder codes -0.25 (norm: -1) and -0.5 (terminal: -L^T)."""
@@ -174,7 +183,7 @@ class ClarabelBackend:
                            iterations=int(sol.iterations), solve_ms=elapsed, raw_status=raw)
 
 
-def register_backend() -> None:
-    """Register ``clarabel``."""
-    register(BackendInfo(name="clarabel", factory=ClarabelBackend, module="clarabel",
-                         extra="clarabel", conic=True))
+def backend_infos() -> tuple[BackendInfo, ...]:
+    """``clarabel``."""
+    return (BackendInfo(name="clarabel", factory=ClarabelBackend, module="clarabel",
+                        extra="clarabel", conic=True),)

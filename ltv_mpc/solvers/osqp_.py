@@ -4,17 +4,16 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping
-from types import MappingProxyType
 from typing import Any
 
 import numpy as np
 import osqp
 
-from ltv_mpc.errors import ConfigError
+from ltv_mpc.errors import ConfigError, abbreviated, bad_value
 from ltv_mpc.models.base import FloatArray
 from ltv_mpc.qp.assemble import QPProblem
 from ltv_mpc.qp.fused import clip_bounds_into
-from ltv_mpc.solvers.base import BackendInfo, SolveResult, SolveStatus, checked, register
+from ltv_mpc.solvers.base import BackendInfo, SolveResult, SolveStatus, checked
 
 #: Settings tuned on the closed loop of the paper's nominal case (see README, "OSQP settings").
 DEFAULT_SETTINGS: dict[str, Any] = {
@@ -31,19 +30,6 @@ DEFAULT_SETTINGS: dict[str, Any] = {
     "warm_starting": True,
     "verbose": False,
 }
-
-#: Settings tuned per vehicle on its own closed loops (see README, "OSQP settings"), keyed by
-#: the model's ``kind``: for the MPC of such a model they override :data:`DEFAULT_SETTINGS` key by
-#: key (a model of another kind runs the defaults). The boat runs without the re-equilibration
-#: at each matrix update (``scaling=0``): in its undisturbed loops its median step is 7-9 %
-#: faster than with the defaults, at the same closed-loop cost; pushed by a gust it needs more
-#: ADMM iterations (522 against 408 in ``wind-boat``) and its median is no better; its worst
-#: steps stay near a millisecond either way. The quadcopter keeps ``scaling=1``: without it, its
-#: worst steps in the gust of ``wind`` (the loop's real-time budget) take about 3x as long.
-#: Read-only.
-VEHICLE_SETTINGS: Mapping[str, Mapping[str, Any]] = MappingProxyType({
-    "boat": MappingProxyType({"scaling": 0}),
-})
 
 #: OSQP's infinity: bounds beyond it are clipped to it, as ``osqp.OSQP.update`` does.
 OSQP_INFTY = 1e30
@@ -106,9 +92,23 @@ class OsqpBackend:
         try:
             solver.setup(P=problem.layout.P, q=problem.q, A=problem.layout.A, l=problem.l,
                          u=problem.u, **self.settings)
-        except (TypeError, ValueError) as exc:
-            raise ConfigError(f"solver_settings: OSQP rejected them ({exc})") from exc
+        except Exception as exc:
+            raise self._settings_error(problem, exc) from exc
         return solver
+
+    def _settings_error(self, problem: QPProblem, exc: Exception) -> ConfigError:
+        """A one-line error naming the first setting OSQP rejects on its own (over defaults)."""
+        if self.settings != DEFAULT_SETTINGS and _setup_fails(problem, DEFAULT_SETTINGS):
+            first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            return ConfigError(f"QP data: OSQP rejected them ({abbreviated(first)})")
+        for key, value in self.settings.items():
+            if key in DEFAULT_SETTINGS and DEFAULT_SETTINGS[key] == value:
+                continue
+            if _setup_fails(problem, {**DEFAULT_SETTINGS, key: value}):
+                return bad_value(f"solver_settings[{key!r}]", value,
+                                 "a value OSQP accepts (see the OSQP settings documentation)")
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        return ConfigError(f"solver_settings: OSQP rejected them ({abbreviated(first)})")
 
     def update(self, problem: QPProblem) -> None:
         """Write the new values into the workspace (the pattern is fixed)."""
@@ -193,6 +193,16 @@ class OsqpBackend:
                            solve_ms=elapsed, raw_status=raw, solver_ms=run_ms)
 
 
+def _setup_fails(problem: QPProblem, settings: Mapping[str, Any]) -> bool:
+    """Whether OSQP refuses to set up ``problem`` with ``settings``."""
+    try:
+        osqp.OSQP().setup(P=problem.layout.P, q=problem.q, A=problem.layout.A, l=problem.l,
+                          u=problem.u, **settings)
+    except Exception:  # noqa: BLE001 - any refusal counts
+        return True
+    return False
+
+
 def _extension_solver(solver: osqp.OSQP) -> Any:
     """The compiled solver behind ``osqp.OSQP`` (osqp >= 1.0), or ``None`` if not recognised.
 
@@ -207,11 +217,10 @@ def _extension_solver(solver: osqp.OSQP) -> Any:
     return ext
 
 
-def register_backend() -> None:
-    """Register ``osqp`` and the benchmark's ``osqp_fresh`` (new workspace every step)."""
-    register(BackendInfo(name="osqp", factory=lambda n, s: OsqpBackend(n, s), module="osqp",
-                         extra="osqp", conic=False, vehicle_settings=VEHICLE_SETTINGS))
-    register(BackendInfo(name="osqp_fresh",
-                         factory=lambda n, s: OsqpBackend(n, s, fresh_every_step=True),
-                         module="osqp", extra="osqp", conic=False,
-                         vehicle_settings=VEHICLE_SETTINGS))
+def backend_infos() -> tuple[BackendInfo, ...]:
+    """``osqp`` and the benchmark's ``osqp_fresh`` (a new workspace every step)."""
+    return (BackendInfo(name="osqp", factory=lambda n, s: OsqpBackend(n, s), module="osqp",
+                        extra="osqp", conic=False),
+            BackendInfo(name="osqp_fresh",
+                        factory=lambda n, s: OsqpBackend(n, s, fresh_every_step=True),
+                        module="osqp", extra="osqp", conic=False))

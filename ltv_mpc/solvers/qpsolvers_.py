@@ -19,11 +19,11 @@ from ltv_mpc.models.base import FloatArray
 from ltv_mpc.qp.assemble import QPProblem
 from ltv_mpc.solvers.base import (
     QPSOLVERS_BACKENDS,
+    QPSOLVERS_EXTRAS,
     BackendInfo,
     SolveResult,
     SolveStatus,
     checked,
-    register,
 )
 
 #: Solvers that need dense matrices in qpsolvers.
@@ -140,9 +140,8 @@ def _iterations(extras: Mapping[str, Any]) -> int:
     return -1
 
 
-def register_backends() -> None:
-    """Register every qpsolvers backend we support, each behind its own extra."""
-    for name, module in QPSOLVERS_BACKENDS.items():
-        register(BackendInfo(name=name, factory=QpsolversBackend, module=module,
-                             extra=f"{name}" if name not in _QPSOLVERS_NAME else "solvers",
-                             conic=False))
+def backend_infos() -> tuple[BackendInfo, ...]:
+    """Every qpsolvers backend we support, with its extra (or its package when it has none)."""
+    return tuple(BackendInfo(name=name, factory=QpsolversBackend, module=module,
+                             extra=QPSOLVERS_EXTRAS.get(name), conic=False, package=module)
+                 for name, module in QPSOLVERS_BACKENDS.items())

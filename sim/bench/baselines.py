@@ -35,10 +35,13 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ltv_mpc.controller import weight_matrix
 from ltv_mpc.discretize import linearize, rk4_step, rollout
-from ltv_mpc.errors import DimensionError, bad_value
+from ltv_mpc.errors import bad_value
 from ltv_mpc.models.base import FloatArray, Model
+from ltv_mpc.validation import horizon_steps as _horizon_steps
+from ltv_mpc.validation import positive as _positive
+from ltv_mpc.validation import vector as _vector
+from ltv_mpc.validation import weight_matrix
 
 BASELINE_EXTRA_HINT = "pip install 'ltv-mpc[baseline]'"
 
@@ -134,31 +137,6 @@ class BaselineController(Protocol):
 
 
 # -- shared helpers --------------------------------------------------------------------------------
-def _horizon_steps(horizon: float, dt: float) -> int:
-    if not (np.isfinite(dt) and dt > 0):
-        raise bad_value("dt", dt, "a positive finite number")
-    steps = horizon / dt
-    if not np.isfinite(steps) or round(steps) < 1 or abs(steps - round(steps)) > 1e-9 * steps:
-        raise bad_value("horizon", horizon, f"a positive multiple of dt = {dt}")
-    return round(steps)
-
-
-def _vector(name: str, value: ArrayLike, size: int) -> FloatArray:
-    arr = np.asarray(value, dtype=float)
-    if arr.shape != (size,):
-        raise DimensionError(f"{name}: got shape {arr.shape}, expected ({size},)")
-    if not np.all(np.isfinite(arr)):
-        raise bad_value(name, arr.tolist(), "finite values")
-    return arr
-
-
-def _positive(name: str, value: float) -> float:
-    v = float(value)
-    if not (np.isfinite(v) and v > 0):
-        raise bad_value(name, value, "a positive finite number")
-    return v
-
-
 def _shift(blocks: FloatArray) -> FloatArray:
     """Drop the first stage, repeat the last: shape (N, m) -> (N, m)."""
     return np.concatenate([blocks[1:], blocks[-1:]], axis=0)

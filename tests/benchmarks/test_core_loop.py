@@ -34,13 +34,13 @@ def test_interleaved_repeats_are_identical_runs_and_statistics_are_consistent():
 def test_generic_label_sets_the_tuned_keys_back_to_the_backend_defaults():
     from benchmarks.core_loop import backend_settings
     from ltv_mpc import ConfigError
-    from ltv_mpc.solvers.osqp_ import DEFAULT_SETTINGS, VEHICLE_SETTINGS
+    from ltv_mpc.solvers.osqp_ import DEFAULT_SETTINGS
 
-    assert backend_settings("osqp", "boat") == ("osqp", {})
-    solver, generic = backend_settings("osqp@generic", "boat")
-    assert solver == "osqp" and set(generic) == set(VEHICLE_SETTINGS["boat"])
+    assert backend_settings("osqp", Boat) == ("osqp", {})
+    solver, generic = backend_settings("osqp@generic", Boat)
+    assert solver == "osqp" and set(generic) == set(Boat.solver_settings["osqp"])
     assert all(generic[k] == DEFAULT_SETTINGS[k] for k in generic)
-    assert backend_settings("osqp@generic", "quadcopter") == ("osqp", {})
+    assert backend_settings("osqp@generic", Quadcopter) == ("osqp", {})
     # the two labels run different solver settings on the same closed loop: other iterations
     (tuned, *_), = _lockstep([Boat()], "osqp", 40)
     (generic_rows, *_), = _lockstep([Boat()], "osqp@generic", 40)
@@ -48,7 +48,7 @@ def test_generic_label_sets_the_tuned_keys_back_to_the_backend_defaults():
     records = run_interleaved([Boat()], ["osqp", "osqp@generic"], steps=6)
     assert [r["backend"] for r in records] == ["osqp", "osqp@generic"]
     with pytest.raises(ConfigError, match="backends"):
-        backend_settings("osqp@fast", "boat")
+        backend_settings("osqp@fast", Boat)
 
 
 def test_lockstep_leaves_each_agents_loop_unchanged():

@@ -113,10 +113,10 @@ def test_boat_runs_its_tuned_osqp_settings_and_they_leave_the_closed_loop_unchan
     quadcopter keeps the generic ones), and its closed loop with them is the closed loop with
     the generic settings to within OSQP's tolerances: same trajectory to millimetres, same cost
     to 0.1 %, every constraint held."""
-    from ltv_mpc.solvers.osqp_ import DEFAULT_SETTINGS, VEHICLE_SETTINGS
+    from ltv_mpc.solvers.osqp_ import DEFAULT_SETTINGS
 
     model, Q, R, extra = boat_setup
-    tuned = VEHICLE_SETTINGS["boat"]
+    tuned = type(model).solver_settings["osqp"]
     assert tuned and all(DEFAULT_SETTINGS[k] != v for k, v in tuned.items())
     assert MPC(model, horizon=3.0, dt=0.1, Q=Q, R=R, **extra).backend.settings == {
         **DEFAULT_SETTINGS, **tuned}

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from ltv_mpc import MPC, ConfigError
-from ltv_mpc.faults import FaultConfig, FaultSchedule, inject_faults
 from ltv_mpc.solvers.base import SolveStatus
+from sim.faults import FaultConfig, FaultSchedule, inject_faults
 from sim.runner import run_scenario
 from sim.scenario import builtin
 

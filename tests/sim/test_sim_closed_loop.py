@@ -138,8 +138,8 @@ def test_settings_by_kind_reach_only_that_vehicle_and_are_recorded(tmp_path):
     """Per-kind settings configure the agents of that kind only, over ``solver_settings``,
     which is over the vehicle's tuned defaults; ``summary.json`` records each agent's effective
     settings, numbers as numbers."""
-    from ltv_mpc import ConfigError
-    from ltv_mpc.solvers.osqp_ import DEFAULT_SETTINGS, VEHICLE_SETTINGS
+    from ltv_mpc import Boat, ConfigError
+    from ltv_mpc.solvers.osqp_ import DEFAULT_SETTINGS
 
     short = builtin("nominal").replace(duration=0.3)
     # an iteration cap of 1 for everyone, lifted again for the boat (a key of both levels),
@@ -150,7 +150,7 @@ def test_settings_by_kind_reach_only_that_vehicle_and_are_recorded(tmp_path):
     assert (quad["kind"], boat["kind"]) == ("quadcopter", "boat")
     assert quad["fallback_steps"] > 0 and boat["fallback_steps"] == 0
     assert quad["solver_settings"] == {**DEFAULT_SETTINGS, "max_iter": 1}
-    assert boat["solver_settings"] == {**DEFAULT_SETTINGS, **VEHICLE_SETTINGS["boat"],
+    assert boat["solver_settings"] == {**DEFAULT_SETTINGS, **Boat.solver_settings["osqp"],
                                        "max_iter": 4000, "scaling": 1}
     saved = load_run(tmp_path).summary["agents"]
     assert [a["solver_settings"] for a in saved] == [quad["solver_settings"],

@@ -1,0 +1,130 @@
+"""The numerical options of :class:`ltv_mpc.controller.MPC`."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from ltv_mpc.errors import bad_value, check_fields
+
+#: The terminal modes of ``MPC(terminal=...)``.
+TERMINAL_MODES = ("ellipsoid", "polytope", "none")
+
+#: The values of ``MPCOptions.cold_start_solver`` besides a backend name.
+_AUTO = "auto"
+
+
+@dataclass(frozen=True, kw_only=True)
+class MPCOptions:
+    """Numerical options of :class:`MPC` (all keyword-only, all with documented defaults).
+
+    Parameters
+    ----------
+    trust_region
+        Half-width of the input trust region as a fraction of each input's range.
+    proximal
+        Weight of ``||u - u_ref||^2`` at real-time steps (0: none).
+    sqp_iterations
+        Linearizations per real-time step.
+    cold_start_iterations
+        Maximum SQP iterations of the cold start.
+    cold_start_proximal
+        Proximal weight of the cold-start SQP.
+    cold_start_tolerance
+        Cold start converged when ``max |u_new - u_ref|`` over the horizon, relative to each
+        input's range, is below this and the prediction gap is below ``gap_tolerance``.
+    gap_tolerance
+        Prediction-gap tolerance of the cold start, in metres.
+    polytope_facets
+        Facets of the inner polygon of each norm constraint (pure QP backends).
+    terminal_facets
+        Facets per coordinate pair of the terminal inner polytope (``terminal="polytope"``).
+    n_cuts
+        Preallocated cutting-plane rows (``terminal="ellipsoid"`` on QP backends).
+    cut_tolerance
+        Accepted relative violation of the ellipsoid by a cut-plane solution
+        (``distance <= (alpha + s)(1 + cut_tolerance)``, ``s`` the exact-penalty slack).
+    max_cut_resolves
+        Extra warm-started solves per QP for cuts at a real-time step.
+    cold_start_cut_resolves
+        The same during the cold start (which must converge, so it may spend more).
+    cold_start_solver
+        Backend of the cold-start SQP. ``"auto"``: Clarabel (exact cones) when the terminal set
+        is the ellipsoid and the real-time backend is a pure QP solver, whose cutting planes
+        converge too slowly for a cold start far from the set; otherwise the backend itself.
+        The converged cold-start plan then seeds the real-time loop of the chosen backend. The
+        same delegate also takes the real-time steps while the previous plan's terminal slack
+        is positive (the set out of reach) if ``delegate_out_of_reach``; ``Plan.solver`` says
+        which backend produced each plan.
+    delegate_out_of_reach
+        Hand the real-time steps with the terminal set out of reach to the conic delegate.
+        Off by default: with ``slack_weight = 50`` OSQP takes them itself in tens of iterations,
+        faster than an interior-point step.
+    soft_terminal
+        Whether the terminal constraint has the exact-penalty slack (recommended).
+    slack_weight
+        Linear cost of the slack. It must exceed the terminal constraint's multiplier for the
+        penalty to be exact (the slack zero whenever the set is reachable); the cut multipliers
+        of the quadcopter's reachable steps peaked at 9.4 (``nominal``) and 10.1 (``wind``).
+        Much larger weights make
+        the out-of-reach QP nearly a linear programme in the slack, on which ADMM needs
+        hundreds to thousands of iterations.
+    max_fallbacks
+        Consecutive fallbacks after which the warm start is forgotten.
+    """
+
+    trust_region: float = 0.25
+    proximal: float = 0.0
+    sqp_iterations: int = 1
+    cold_start_iterations: int = 60
+    cold_start_proximal: float = 0.5
+    cold_start_tolerance: float = 1e-3
+    gap_tolerance: float = 1e-3
+    polytope_facets: int = 8
+    terminal_facets: int = 8
+    n_cuts: int = 12
+    cut_tolerance: float = 0.01
+    max_cut_resolves: int = 4
+    cold_start_cut_resolves: int = 20
+    cold_start_solver: str = "auto"
+    soft_terminal: bool = True
+    slack_weight: float = 50.0
+    max_fallbacks: int = 5
+    delegate_out_of_reach: bool = False
+
+    def __post_init__(self) -> None:
+        check_fields(self, ("trust_region", "slack_weight", "cold_start_tolerance",
+                            "gap_tolerance", "cut_tolerance"), "positive")
+        check_fields(self, ("proximal", "cold_start_proximal"), "nonnegative")
+        check_fields(self, ("sqp_iterations", "cold_start_iterations", "n_cuts",
+                            "max_fallbacks"), "count")
+        check_fields(self, ("max_cut_resolves", "cold_start_cut_resolves"), "count0")
+        for name in ("soft_terminal", "delegate_out_of_reach"):
+            if not isinstance(getattr(self, name), bool):
+                raise bad_value(name, getattr(self, name), "true or false")
+
+        if not isinstance(self.cold_start_solver, str) or not self.cold_start_solver:
+            raise bad_value("cold_start_solver", self.cold_start_solver,
+                            f"{_AUTO!r} or a solver name")
+
+
+def options_from(value: MPCOptions | Mapping[str, Any] | None) -> MPCOptions:
+    """``MPCOptions`` from itself, a mapping of its fields, or ``None`` (the defaults).
+
+    Raises
+    ------
+    ConfigError
+        On an unknown field, a bad value, or a value that is neither.
+    """
+    if value is None:
+        return MPCOptions()
+    if isinstance(value, MPCOptions):
+        return value
+    if not isinstance(value, Mapping):
+        raise bad_value("options", value, "an MPCOptions or a mapping of its fields")
+    known = set(MPCOptions.__dataclass_fields__)
+    unknown = sorted(str(key) for key in set(value) - known)
+    if unknown:
+        raise bad_value("options", unknown[0], f"one of {', '.join(sorted(known))}")
+    return MPCOptions(**dict(value))
