@@ -248,7 +248,9 @@ class Agent:
             self._move_theta(np.asarray(observation.landing_target, dtype=float))
         theta_k = self.theta.copy()
         alpha_k = self.alpha
-        plan = self.mpc.solve(observation.x, theta_k, alpha=alpha_k)
+        # the point of theta this vehicle can hold at rest (a platform has no height state)
+        held = self.model.C @ (self.model.H_x @ theta_k)
+        plan = self.mpc.solve(observation.x, held, alpha=alpha_k)
         t_trigger = time.perf_counter()
         outbox: tuple[Message, ...] = ()
         V_o = float("nan")

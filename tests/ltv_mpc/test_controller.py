@@ -270,3 +270,267 @@ def test_reset_gives_the_plans_of_a_new_controller(quad_setup, boat_setup, which
     for k, (a, b) in enumerate(zip(again, new, strict=True)):
         assert a.iterations == b.iterations, (k, a.iterations, b.iterations)
         np.testing.assert_array_equal(a.inputs, b.inputs, err_msg=f"step {k}")
+
+
+# -- every bad argument of the Python API is the package's own one-line error ---------------------
+def _quad_kwargs(quad_setup):
+    model, Q, R, extra = quad_setup
+    return model, {"horizon": 3.0, "dt": 0.1, "Q": Q, "R": R, **extra}
+
+
+BAD_ARGUMENTS = [
+    ("horizon", "3", "horizon"),
+    ("horizon", True, "horizon"),
+    ("horizon", 1e9, "horizon"),
+    ("dt", complex(0.1, 1.0), "dt"),
+    ("Q", "30 30 6", "Q"),
+    ("Q", [[1.0, 2.0], [3.0]], "Q"),
+    ("Q", np.ones(9) * (1 + 1j), "complex"),
+    ("Q", np.ones(9) * 1e300, "Q"),
+    ("Q", np.ones(9) * 1e-300, "Q"),
+    ("R", [True, True, True, True], "R"),
+    ("alpha", 1e300, "alpha"),
+    ("alpha", "0.2", "alpha"),
+    ("terminal", ["ellipsoid"], "terminal"),
+    ("solver_settings", {"eps_abs": -1}, r"solver_settings\['eps_abs'\]"),
+    ("solver_settings", {"max_iter": "many"}, "max_iter"),
+    ("solver_settings", [("eps_abs", 1e-3)], "solver_settings"),
+    ("solver_settings", "fast", "solver_settings"),
+    ("options", 3, "options"),
+    ("options", {"trust_region": "0.25"}, "trust_region"),
+]
+
+
+@pytest.mark.parametrize(("field", "value", "match"), BAD_ARGUMENTS)
+def test_bad_constructor_arguments_are_one_line_config_errors(quad_setup, field, value, match):
+    model, kwargs = _quad_kwargs(quad_setup)
+    kwargs[field] = value
+    with pytest.raises(ConfigError, match=match) as info:
+        MPC(model, **kwargs)
+    assert "\n" not in str(info.value) and len(str(info.value)) < 300
+
+
+@pytest.fixture(scope="module")
+def quad_mpc(quad_setup):
+    model, kwargs = _quad_kwargs(quad_setup)
+    return MPC(model, **kwargs)
+
+
+BAD_SOLVE_ARGUMENTS = [
+    ("x0", "0 0 5", "x0"),
+    ("x0", [[0.0] * 9, [0.0]], "x0"),
+    ("x0", np.zeros(9, dtype=complex), "complex"),
+    ("theta", [1j, 0, 0], "complex"),
+    ("theta", ["a", 0, 0], "theta"),
+    ("alpha", 1e300, "alpha"),
+    ("alpha", True, "alpha"),
+]
+
+
+@pytest.mark.parametrize(("field", "value", "match"), BAD_SOLVE_ARGUMENTS)
+def test_bad_solve_arguments_are_config_errors(quad_mpc, field, value, match):
+    args = {"x0": np.r_[4.0, 2.0, 5.0, np.zeros(6)], "theta": np.zeros(3), "alpha": None}
+    args[field] = value
+    with pytest.raises(ConfigError, match=match):
+        quad_mpc.solve(args["x0"], args["theta"], alpha=args["alpha"])
+
+
+def test_a_boat_theta_with_a_height_is_refused_and_without_one_solves(boat_setup):
+    model, Q, R, extra = boat_setup
+    mpc = MPC(model, horizon=1.0, dt=0.1, Q=Q, R=R, terminal="none", **extra)
+    with pytest.raises(ConfigError, match=r"theta.*boat can hold at rest.*\[1\.0, 2\.0, 0\.0\]"):
+        mpc.solve(np.zeros(6), [1.0, 2.0, 0.5])
+    plan = mpc.solve(np.zeros(6), [1.0, 2.0, 0.0])
+    assert plan.status.usable and plan.first_input[0] > 0  # pushed towards x = 1
+
+
+# -- the registry, its install hints and the model's solver settings ------------------------------
+def test_registering_a_backend_first_keeps_the_built_ins(monkeypatch):
+    from ltv_mpc.solvers import BackendInfo, base, known_backends, make_backend, register
+
+    monkeypatch.setattr(base, "_REGISTRY", {})
+    monkeypatch.setattr(base, "_BUILTINS_REGISTERED", False)
+    register(BackendInfo(name="mine", factory=lambda n, s: make_backend("osqp", s),
+                         module="osqp", extra=None, conic=False))
+    names = known_backends()
+    assert {"mine", "osqp", "clarabel", "piqp"} <= set(names)
+    assert make_backend("mine").name == "osqp"
+
+
+def test_every_install_hint_names_an_extra_of_pyproject_or_a_plain_package():
+    import tomllib
+    from pathlib import Path
+
+    from ltv_mpc.solvers import base
+
+    root = Path(__file__).resolve().parents[2]
+    extras = tomllib.loads((root / "pyproject.toml").read_text())["project"][
+        "optional-dependencies"]
+    base._ensure_registered()
+    assert base.ALL_SOLVERS_EXTRA in extras
+    for name, info in base._REGISTRY.items():
+        hint = info.install_hint
+        if info.extra is not None:
+            assert info.extra in extras, (name, hint)
+            assert hint == f"pip install 'ltv-mpc[{info.extra}]'"
+            # the extra installs the module the backend imports
+            wanted = info.package or info.module
+            assert any(req.split(">")[0].split("=")[0].replace("-", "_") in
+                       (wanted, info.module) for req in extras[info.extra]), (name, hint)
+        else:
+            assert hint == f"pip install {info.package or info.module}", name
+
+
+def test_a_missing_solver_names_its_extra(monkeypatch):
+    import importlib.util
+
+    from ltv_mpc.solvers import backend_info
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name in ("piqp", "gurobipy") else real(name, *a))
+    with pytest.raises(SolverNotFound, match=r"pip install 'ltv-mpc\[piqp\]'"):
+        backend_info("piqp")
+    with pytest.raises(SolverNotFound, match=r"pip install gurobipy$"):
+        backend_info("gurobi")
+    with pytest.raises(SolverNotFound, match=r"pip install 'ltv-mpc\[solvers\]'"):
+        backend_info("nope")
+
+
+def test_make_backend_merges_defaults_then_the_models_settings_then_the_callers():
+    from ltv_mpc import Boat, Quadcopter
+    from ltv_mpc.solvers import make_backend, model_settings
+    from ltv_mpc.solvers.osqp_ import DEFAULT_SETTINGS
+
+    assert model_settings("osqp", Boat) == {"scaling": 0}
+    assert model_settings("clarabel", Boat()) == {} == model_settings("osqp", Quadcopter)
+    merged = make_backend("osqp", {"max_iter": 7}, model=Boat()).settings
+    assert merged == {**DEFAULT_SETTINGS, "scaling": 0, "max_iter": 7}
+    assert make_backend("osqp", {"scaling": 1}, model=Boat).settings["scaling"] == 1
+
+
+# -- layers: the models do not pull the controller in -------------------------------------------
+def test_importing_the_models_or_terminal_sets_does_not_import_the_controller():
+    import subprocess
+    import sys
+
+    code = ("import sys, ltv_mpc.models, terminal_sets; "
+            "assert 'ltv_mpc.controller' not in sys.modules, 'controller imported'; "
+            "from ltv_mpc import MPC; assert 'ltv_mpc.controller' in sys.modules")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
+
+
+def test_the_compiled_cost_of_a_plan_is_the_papers_cost(quad_mpc):
+    from ltv_mpc import paper_cost
+
+    mpc = quad_mpc
+    mpc.reset()
+    plan = mpc.solve(np.r_[4.0, 2.0, 5.0, np.zeros(6)], np.zeros(3))
+    expected = paper_cost(plan.nominal_states, plan.inputs, plan.x_bar, plan.u_bar, mpc.Q,
+                          mpc.R, mpc.P_terminal, mpc.dt)
+    assert plan.cost == pytest.approx(expected, rel=1e-12)
+
+
+def test_each_terminal_mode_has_its_implementation(quad_setup):
+    from ltv_mpc.controller import CuttingPlanes, ExactCone, InnerPolytope, NoTerminal
+
+    model, kwargs = _quad_kwargs(quad_setup)
+    kwargs["horizon"] = 1.0
+    cases = [("none", "osqp", NoTerminal), ("polytope", "osqp", InnerPolytope),
+             ("ellipsoid", "clarabel", ExactCone), ("ellipsoid", "osqp", CuttingPlanes)]
+    for terminal, solver, cls in cases:
+        mpc = MPC(model, terminal=terminal, solver=solver, **kwargs)
+        assert type(mpc.terminal_constraint) is cls
+        assert mpc.layout.terminal_rows == cls.rows
+        plan = mpc.solve(np.r_[0.5, 0.2, 1.0, np.zeros(6)], np.zeros(3))
+        assert plan.status.usable and plan.terminal.mode == terminal
+        assert (plan.terminal.cuts > 0) == (cls is CuttingPlanes)
+
+
+# -- a model whose linearization at rest is not stabilizable: a unicycle --------------------------
+def unicycle_rhs(x, u, p, out):
+    """``x = [px, py, psi]``, ``u = [v, omega]``: the unicycle."""
+    out[0] = u[0] * np.cos(x[2])
+    out[1] = u[0] * np.sin(x[2])
+    out[2] = u[1]
+
+
+def unicycle_jac(x, u, p, A, B):
+    A[0, 2] = -u[0] * np.sin(x[2])
+    A[1, 2] = u[0] * np.cos(x[2])
+    B[0, 0] = np.cos(x[2])
+    B[1, 0] = np.sin(x[2])
+    B[2, 1] = 1.0
+
+
+def _unicycle_class():
+    from dataclasses import dataclass
+    from typing import ClassVar
+
+    from numba import njit
+
+    from ltv_mpc import Model
+
+    @dataclass(frozen=True, kw_only=True)
+    class Unicycle(Model):
+        kind: ClassVar[str] = "unicycle"
+        role: ClassVar[str] = "platform"
+        label: ClassVar[str] = "unicycle"
+        disturbance_channels: ClassVar[tuple[int, ...]] = ()
+        state_names: ClassVar[tuple[str, ...]] = ("px", "py", "psi")
+        input_names: ClassVar[tuple[str, ...]] = ("v", "omega")
+        rhs_kernel = staticmethod(unicycle_rhs)
+        jac_kernel = staticmethod(unicycle_jac)
+        rhs_compiled = njit(unicycle_rhs)
+        jac_compiled = njit(unicycle_jac)
+
+        def parameter_vector(self):
+            return np.zeros(1)
+
+        @property
+        def C(self):
+            return np.array([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 0]])
+
+        @property
+        def H_x(self):
+            return np.array([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 0]])
+
+        @property
+        def H_u(self):
+            return np.zeros((2, 3))
+
+        @property
+        def x_lower(self):
+            return np.full(3, -np.inf)
+
+        @property
+        def x_upper(self):
+            return np.full(3, np.inf)
+
+        @property
+        def u_lower(self):
+            return np.array([-1.0, -1.0])
+
+        @property
+        def u_upper(self):
+            return np.array([1.0, 1.0])
+
+    return Unicycle
+
+
+def test_an_unstabilizable_model_refuses_a_terminal_set_and_runs_without_one():
+    from terminal_sets import stabilizability
+
+    model = _unicycle_class()()
+    check = stabilizability(model, 0.1)
+    assert not check.stabilizable  # at rest the inputs cannot move it sideways
+    kwargs = {"horizon": 1.0, "dt": 0.1, "Q": [1.0, 1.0, 0.1], "R": [1.0, 1.0]}
+    for terminal in ("ellipsoid", "polytope"):
+        with pytest.raises(ConfigError, match=r"not stabilizable.*terminal=\"none\"") as info:
+            MPC(model, terminal=terminal, **kwargs)
+        assert "\n" not in str(info.value)
+    mpc = MPC(model, terminal="none", **kwargs)
+    plan = mpc.solve(np.array([-1.0, 0.0, 0.0]), np.zeros(3))
+    assert plan.status.usable and not plan.fallback
+    assert plan.first_input[0] > 0.1  # drives forwards, towards the origin
+    np.testing.assert_array_equal(mpc.P_terminal, np.diag([1.0, 1.0, 0.1]))

@@ -79,3 +79,19 @@ def test_bad_input_names_field_value_and_expectation(changes, error, words):
         compute_terminal_ingredients(Quadcopter(), Q, R, use_cache=False, **args)
     for word in words:
         assert word in str(info.value)
+
+
+def test_pbh_finds_the_unreachable_unstable_mode_and_only_that():
+    from terminal_sets import pbh_stabilizable, zero_order_hold
+
+    double_integrator = (np.array([[0.0, 1.0], [0.0, 0.0]]), np.array([[0.0], [1.0]]))
+    assert pbh_stabilizable(*double_integrator, discrete=False) == (True, None)
+    assert pbh_stabilizable(*zero_order_hold(*double_integrator, 0.1), discrete=True)[0]
+    # an uncontrolled integrator beside a controlled one: not stabilizable, at eigenvalue 0
+    A, B = np.zeros((2, 2)), np.array([[1.0], [0.0]])
+    ok, lam = pbh_stabilizable(A, B, discrete=False)
+    assert not ok and lam == 0
+    # an uncontrolled but stable mode does not need the input
+    A = np.diag([0.0, -1.0])
+    assert pbh_stabilizable(A, B, discrete=False)[0]
+    assert pbh_stabilizable(*zero_order_hold(A, B, 0.1), discrete=True)[0]
