@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from ltv_mpc import MPC
+from ltv_mpc import MPC, paper_cost
 from ltv_mpc.discretize import rollout
 from ltv_mpc.models import Boat, Quadcopter
 from ltv_mpc.solvers import model_settings
@@ -72,9 +72,8 @@ def _lockstep(mpcs: list[MPC], x0: np.ndarray, theta: np.ndarray,
     out = []
     for i, mpc in enumerate(mpcs):
         t, it = np.array(times[i][1:]), np.array(iters[i][1:])
-        Xa, Ua = np.array(X[i][:-1]) - x_bar, np.array(U[i]) - u_bar
-        cost = mpc.dt * float(np.einsum("ki,ij,kj->", Xa, mpc.Q, Xa)
-                              + np.einsum("ki,ij,kj->", Ua, mpc.R, Ua))
+        cost = paper_cost(np.array(X[i]), np.array(U[i]), x_bar, u_bar, mpc.Q, mpc.R, None,
+                          mpc.dt)
         out.append({"times": t, "iterations": it,
                     "median_ms": float(np.median(t)), "p99_ms": float(np.percentile(t, 99)),
                     "iterations_median": float(np.median(it)),

@@ -238,7 +238,7 @@ def _validate(s: Scenario) -> None:
                          ("alpha_policy", ALPHA_POLICIES), ("integrator", INTEGRATORS)):
         if getattr(s, key) not in allowed:
             raise _fail(key, getattr(s, key), f"one of {', '.join(allowed)}")
-    from ltv_mpc.solvers.base import known_backends
+    from ltv_mpc.solvers import known_backends
 
     if s.solver not in known_backends():
         raise _fail("solver", s.solver, f"one of {', '.join(known_backends())}")

@@ -53,7 +53,8 @@ from ltv_mpc.qp.fused import (
     terminal_check,
 )
 from ltv_mpc.qp.layout import build_layout
-from ltv_mpc.solvers.base import Backend, SolveResult, backend_info, make_backend
+from ltv_mpc.solvers.base import Backend, SolveResult
+from ltv_mpc.solvers.registry import backend_info, make_backend
 from ltv_mpc.validation import horizon_steps, matrix, positive, vector, weight_matrix
 from terminal_sets import TerminalIngredients, compute_terminal_ingredients, stabilizability
 

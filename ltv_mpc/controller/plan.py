@@ -13,24 +13,31 @@ from ltv_mpc.solvers.base import SolveStatus
 
 
 def paper_cost(X: FloatArray, U: FloatArray, x_bar: FloatArray, u_bar: FloatArray,
-               Q: FloatArray, R: FloatArray, P: FloatArray, dt: float) -> float:
+               Q: FloatArray, R: FloatArray, P: FloatArray | None, dt: float) -> float:
     """The paper's cost (eq. 5) of a trajectory, the integral by the rectangle rule.
 
     .. math::
 
-        J = \\sum_{k=0}^{N-1} dt \\left(\\|x_k - \\bar x\\|_Q^2 + \\|u_k - \\bar u\\|_R^2\\right)
-            + \\|x_N - \\bar x\\|_P^2
+        J = \\sum_{k=0}^{N-1} dt \\left(\\|x_k - \\bar x_k\\|_Q^2
+            + \\|u_k - \\bar u_k\\|_R^2\\right) + \\|x_N - \\bar x_N\\|_P^2
+
+    The one implementation of the cost: of a plan (one steady state, the terminal weight) and
+    of a closed loop (a steady state per step, no terminal term).
 
     Parameters
     ----------
     X
-        States ``x_0 .. x_N``, shape (N + 1, nx).
+        States ``x_0 .. x_N``, shape (N + 1, nx); without a terminal weight rows past ``N - 1``
+        are ignored (shape (N, nx) will do).
     U
         Inputs ``u_0 .. u_{N-1}``, shape (N, nu).
     x_bar, u_bar
-        Steady state of the rendezvous point, shapes (nx,), (nu,).
-    Q, R, P
-        Stage and terminal weights, shapes (nx, nx), (nu, nu), (nx, nx).
+        Steady state of the rendezvous point, shapes (nx,), (nu,), or one per step, shapes
+        (len(X), nx) and (N, nu).
+    Q, R
+        Stage weights, shapes (nx, nx), (nu, nu).
+    P
+        Terminal weight, shape (nx, nx), or ``None`` for no terminal term.
     dt
         Sampling period, in seconds.
 
@@ -40,10 +47,14 @@ def paper_cost(X: FloatArray, U: FloatArray, x_bar: FloatArray, u_bar: FloatArra
         The cost, dimensionless. (The compiled read of a plan, ``StepWriter.read_plan``,
         evaluates the same sum inside its kernel; a test checks that the two agree.)
     """
-    dX = X[:-1] - x_bar
+    N = U.shape[0]
+    x_ref = np.broadcast_to(x_bar, X.shape)
+    dX = X[:N] - x_ref[:N]
     dU = U - u_bar
-    dN = X[-1] - x_bar
     stage = np.einsum("ki,ij,kj->", dX, Q, dX) + np.einsum("ki,ij,kj->", dU, R, dU)
+    if P is None:
+        return float(dt * stage)
+    dN = X[N] - x_ref[N]
     return float(dt * stage + dN @ P @ dN)
 
 

@@ -1,10 +1,7 @@
 """QP solver backends behind one interface, looked up by name."""
 
-from ltv_mpc.solvers.base import (
-    Backend,
-    BackendInfo,
-    SolveResult,
-    SolveStatus,
+from ltv_mpc.solvers.base import Backend, BackendInfo, SolveResult, SolveStatus
+from ltv_mpc.solvers.registry import (
     available_backends,
     backend_info,
     known_backends,

@@ -17,14 +17,36 @@ import scipy.sparse as sp
 
 from ltv_mpc.models.base import FloatArray
 from ltv_mpc.qp.assemble import QPProblem
-from ltv_mpc.solvers.base import (
-    QPSOLVERS_BACKENDS,
-    QPSOLVERS_EXTRAS,
-    BackendInfo,
-    SolveResult,
-    SolveStatus,
-    checked,
-)
+from ltv_mpc.solvers.base import BackendInfo, SolveResult, SolveStatus, checked
+
+#: qpsolvers backends we support and test: the module each imports, and the extra of
+#: ``ltv-mpc`` that installs it (``None``: no extra, the hint is ``pip install <package>``).
+QPSOLVERS_BACKENDS: dict[str, str] = {
+    "piqp": "piqp",
+    "daqp": "daqp",
+    "proxqp": "proxsuite",
+    "highs": "highspy",
+    "quadprog": "quadprog",
+    "scs": "scs",
+    "ecos": "ecos",
+    "cvxopt": "cvxopt",
+    "qpalm": "qpalm",
+    "gurobi": "gurobipy",
+    "mosek": "mosek",
+    "cplex": "cplex",
+    "hpipm": "hpipm_python",
+    "qpoases": "qpoases",
+    "kvxopt": "kvxopt",
+    "clarabel_qp": "clarabel",
+    "osqp_qpsolvers": "osqp",
+}
+
+#: The extras of ``pyproject.toml`` that install a qpsolvers backend (a test checks them).
+QPSOLVERS_EXTRAS: dict[str, str] = {
+    "piqp": "piqp", "daqp": "daqp", "proxqp": "proxqp", "highs": "highs",
+    "quadprog": "quadprog", "scs": "scs", "ecos": "ecos", "clarabel_qp": "clarabel",
+    "osqp_qpsolvers": "osqp",
+}
 
 #: Solvers that need dense matrices in qpsolvers.
 _DENSE = {"quadprog", "daqp", "qpoases", "cvxopt", "kvxopt", "hpipm"}

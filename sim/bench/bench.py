@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ltv_mpc import MPC, available_backends
+from ltv_mpc import MPC, available_backends, paper_cost
 from ltv_mpc.errors import ConfigError
 from ltv_mpc.models.base import FloatArray, Model
 from sim.bench.baselines import (
@@ -108,13 +108,8 @@ def closed_loop_cost(model: Model, X: ArrayLike, U: ArrayLike, thetas: ArrayLike
     X = np.asarray(X, dtype=float)[:K]
     th = np.asarray(thetas, dtype=float)
     th = np.broadcast_to(th, (K, 3)) if th.ndim == 1 else th[:K]
-    Qm, Rm = _weight(Q), _weight(R)
-    cost = 0.0
-    for k in range(K):
-        x_bar, u_bar = model.steady_state(th[k])
-        dx, du = X[k] - x_bar, U[k] - u_bar
-        cost += dt * float(dx @ Qm @ dx + du @ Rm @ du)
-    return cost
+    x_bar, u_bar = th @ model.H_x.T, th @ model.H_u.T
+    return paper_cost(X, U, x_bar, u_bar, _weight(Q), _weight(R), None, dt)
 
 
 def _weight(W: ArrayLike) -> FloatArray:

@@ -345,30 +345,31 @@ def test_a_boat_theta_with_a_height_is_refused_and_without_one_solves(boat_setup
 
 
 # -- the registry, its install hints and the model's solver settings ------------------------------
-def test_registering_a_backend_first_keeps_the_built_ins(monkeypatch):
-    from ltv_mpc.solvers import BackendInfo, base, known_backends, make_backend, register
+def test_registering_a_backend_first_keeps_the_built_ins():
+    """In a new interpreter, a user's register() before any look-up loses no built-in."""
+    import subprocess
+    import sys
 
-    monkeypatch.setattr(base, "_REGISTRY", {})
-    monkeypatch.setattr(base, "_BUILTINS_REGISTERED", False)
-    register(BackendInfo(name="mine", factory=lambda n, s: make_backend("osqp", s),
-                         module="osqp", extra=None, conic=False))
-    names = known_backends()
-    assert {"mine", "osqp", "clarabel", "piqp"} <= set(names)
-    assert make_backend("mine").name == "osqp"
+    code = ("from ltv_mpc.solvers import BackendInfo, known_backends, make_backend, register\n"
+            "register(BackendInfo(name='mine', factory=lambda n, s: make_backend('osqp', s),\n"
+            "                     module='osqp', extra=None, conic=False))\n"
+            "names = set(known_backends())\n"
+            "assert {'mine', 'osqp', 'clarabel', 'piqp'} <= names, names\n"
+            "assert make_backend('mine').name == 'osqp'\n")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
 
 
 def test_every_install_hint_names_an_extra_of_pyproject_or_a_plain_package():
     import tomllib
     from pathlib import Path
 
-    from ltv_mpc.solvers import base
+    from ltv_mpc.solvers import registry
 
     root = Path(__file__).resolve().parents[2]
     extras = tomllib.loads((root / "pyproject.toml").read_text())["project"][
         "optional-dependencies"]
-    base._ensure_registered()
-    assert base.ALL_SOLVERS_EXTRA in extras
-    for name, info in base._REGISTRY.items():
+    assert registry.ALL_SOLVERS_EXTRA in extras
+    for name, info in registry._REGISTRY.items():
         hint = info.install_hint
         if info.extra is not None:
             assert info.extra in extras, (name, hint)
@@ -429,6 +430,15 @@ def test_the_compiled_cost_of_a_plan_is_the_papers_cost(quad_mpc):
     expected = paper_cost(plan.nominal_states, plan.inputs, plan.x_bar, plan.u_bar, mpc.Q,
                           mpc.R, mpc.P_terminal, mpc.dt)
     assert plan.cost == pytest.approx(expected, rel=1e-12)
+    # a closed loop: a steady state per step and no terminal term, the sum of its stages
+    rng = np.random.default_rng(3)
+    X, U = rng.normal(size=(6, mpc.model.nx)), rng.normal(size=(5, mpc.model.nu))
+    thetas = rng.normal(size=(6, 3))
+    x_bars, u_bars = thetas @ mpc.model.H_x.T, thetas[:5] @ mpc.model.H_u.T
+    stages = sum(mpc.dt * ((X[k] - x_bars[k]) @ mpc.Q @ (X[k] - x_bars[k])
+                           + (U[k] - u_bars[k]) @ mpc.R @ (U[k] - u_bars[k])) for k in range(5))
+    assert paper_cost(X, U, x_bars, u_bars, mpc.Q, mpc.R, None, mpc.dt) == pytest.approx(
+        stages, rel=1e-12)
 
 
 def test_each_terminal_mode_has_its_implementation(quad_setup):
