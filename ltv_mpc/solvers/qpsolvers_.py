@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+from ltv_mpc.errors import ConfigError, abbreviated, bad_value
 from ltv_mpc.models.base import FloatArray
 from ltv_mpc.qp.assemble import QPProblem
 from ltv_mpc.solvers.base import BackendInfo, SolveResult, SolveStatus, checked
@@ -70,6 +71,7 @@ class QpsolversBackend:
         self.settings = dict(settings)
         self._problem: QPProblem | None = None
         self._initvals: FloatArray | None = None
+        self._settings_checked = False
 
     def setup(self, problem: QPProblem) -> None:
         """Record the structure: which rows are equalities, bounds on one variable, or general."""
@@ -84,6 +86,38 @@ class QpsolversBackend:
         self._general = np.concatenate([lay.rows_norm.ravel(), lay.rows_term]).astype(np.int64)
         self._refresh_P(problem)
         problem.P_changed = problem.A_changed = False
+        if self.settings and not self._settings_checked:
+            self._check_settings()
+            self._settings_checked = True
+
+    def _check_settings(self) -> None:
+        """Refuse, at set-up, settings with which the solver raises where it runs without them.
+
+        qpsolvers forwards the settings to the solver at every solve; a bad one would otherwise
+        turn every step into a failed solve (a fallback) instead of one error naming it.
+        """
+        if self._trial({}) is not None:
+            return  # the solver fails on this QP whatever the settings: not theirs to answer
+        for key, value in self.settings.items():
+            if (error := self._trial({key: value})) is not None:
+                raise bad_value(f"solver_settings[{key!r}]", value,
+                                f"a setting {self.solver_name} accepts ({abbreviated(error)})")
+        if (error := self._trial(self.settings)) is not None:
+            raise ConfigError(f"solver_settings: {self.solver_name} rejected them "
+                              f"({abbreviated(error)})")
+
+    def _trial(self, settings: Mapping[str, Any]) -> str | None:
+        """The error of one solve of the current QP with ``settings`` (``None``: no error)."""
+        import qpsolvers
+
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                qpsolvers.solve_problem(qpsolvers.Problem(**self._matrices()),
+                                        solver=self.solver_name, **settings)
+        except Exception as exc:  # noqa: BLE001 - any refusal counts
+            return f"{type(exc).__name__}: {exc}".splitlines()[0]
+        return None
 
     def _refresh_P(self, problem: QPProblem) -> None:
         P = problem.layout.P

@@ -310,6 +310,14 @@ def test_bad_constructor_arguments_are_one_line_config_errors(quad_setup, field,
     assert "\n" not in str(info.value) and len(str(info.value)) < 300
 
 
+@pytest.mark.skipif("daqp" not in available_backends(), reason="daqp not installed")
+def test_a_setting_a_qpsolvers_backend_refuses_is_a_config_error_at_set_up(boat_setup):
+    model, Q, R, extra = boat_setup
+    with pytest.raises(ConfigError, match=r"solver_settings\['foo'\].*daqp"):
+        MPC(model, horizon=1.0, dt=0.1, Q=Q, R=R, solver="daqp", terminal="polytope",
+            solver_settings={"foo": 1}, **extra)
+
+
 @pytest.fixture(scope="module")
 def quad_mpc(quad_setup):
     model, kwargs = _quad_kwargs(quad_setup)
