@@ -1,4 +1,4 @@
-"""The small interface every QP backend implements, its status enum and the registry.
+"""The small interface every QP backend implements, its status enum and its registry entry.
 
 Life cycle of a backend (one per agent, for the whole run)::
 
@@ -12,18 +12,13 @@ Life cycle of a backend (one per agent, for the whole run)::
 from __future__ import annotations
 
 import enum
-import importlib.util
-import logging
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Protocol
 
-from ltv_mpc.errors import SolverNotFound
 from ltv_mpc.models.base import FloatArray
 from ltv_mpc.qp.assemble import QPProblem
 from ltv_mpc.qp.fused import all_finite
-
-logger = logging.getLogger(__name__)
 
 
 class SolveStatus(enum.Enum):
@@ -112,142 +107,39 @@ class Backend(Protocol):
 
 @dataclass(frozen=True)
 class BackendInfo:
-    """Registry entry: how to build a backend and which extra installs it.
+    """Registry entry: how to build a backend and how to install it.
 
-    ``vehicle_settings`` maps a model's ``kind`` to settings tuned for that vehicle's QP; they
-    override the backend's defaults key by key for that vehicle, and the caller's settings
-    override both. The backend built by ``factory`` must expose its effective settings as
-    ``settings`` (see :class:`Backend`).
+    The backend built by ``factory`` must expose its effective settings as ``settings`` (see
+    :class:`Backend`). Per-vehicle tuning is not kept here: it is the model's
+    ``solver_settings`` (see :func:`make_backend`).
+
+    Attributes
+    ----------
+    name
+        The name of ``MPC(solver=...)``.
+    factory
+        ``factory(name, settings) -> Backend``.
+    module
+        The Python module the backend imports (checked with ``importlib.util.find_spec``).
+    extra
+        The extra of ``ltv-mpc`` that installs it (a key of ``[project.optional-dependencies]``
+        in ``pyproject.toml``), or ``None`` when there is none.
+    conic
+        Whether the backend takes exact second-order cones.
+    package
+        The PyPI package that provides ``module`` (the hint when there is no extra).
     """
 
     name: str
     factory: Callable[[str, Mapping[str, Any]], Backend]
     module: str
-    extra: str
+    extra: str | None
     conic: bool
-    vehicle_settings: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    package: str = ""
 
-
-_REGISTRY: dict[str, BackendInfo] = {}
-
-#: qpsolvers backends we support and test, with the PyPI module that provides each.
-QPSOLVERS_BACKENDS: dict[str, str] = {
-    "piqp": "piqp",
-    "daqp": "daqp",
-    "proxqp": "proxsuite",
-    "highs": "highspy",
-    "quadprog": "quadprog",
-    "scs": "scs",
-    "ecos": "ecos",
-    "cvxopt": "cvxopt",
-    "qpalm": "qpalm",
-    "gurobi": "gurobipy",
-    "mosek": "mosek",
-    "cplex": "cplex",
-    "hpipm": "hpipm_python",
-    "qpoases": "qpoases",
-    "kvxopt": "kvxopt",
-    "clarabel_qp": "clarabel",
-    "osqp_qpsolvers": "osqp",
-}
-
-
-def register(info: BackendInfo) -> None:
-    """Add a backend to the registry (used by the backend modules)."""
-    _REGISTRY[info.name] = info
-
-
-def _ensure_registered() -> None:
-    if _REGISTRY:
-        return
-    from ltv_mpc.solvers import clarabel_, osqp_, qpsolvers_
-
-    osqp_.register_backend()
-    clarabel_.register_backend()
-    qpsolvers_.register_backends()
-
-
-def known_backends() -> tuple[str, ...]:
-    """Every backend name ltv-mpc knows, installed or not."""
-    _ensure_registered()
-    return tuple(_REGISTRY)
-
-
-def available_backends() -> tuple[str, ...]:
-    """Backend names whose package is importable on this machine."""
-    _ensure_registered()
-    return tuple(name for name, info in _REGISTRY.items()
-                 if importlib.util.find_spec(info.module) is not None)
-
-
-def backend_info(name: str) -> BackendInfo:
-    """Look a backend up, raising :class:`SolverNotFound` when unknown or not installed."""
-    _ensure_registered()
-    info = _REGISTRY.get(name)
-    if info is None:
-        raise SolverNotFound(
-            f"solver: got {name!r}, expected one of {', '.join(sorted(_REGISTRY))}")
-    if importlib.util.find_spec(info.module) is None:
-        raise SolverNotFound(
-            f"solver {name!r} needs the Python package {info.module!r}: "
-            f"pip install 'ltv-mpc[{info.extra}]'")
-    return info
-
-
-def vehicle_settings(name: str, kind: str | None) -> dict[str, Any]:
-    """The settings of backend ``name`` tuned for a vehicle.
-
-    Parameters
-    ----------
-    name
-        Backend name, as for ``MPC(solver=...)``.
-    kind
-        The model's ``kind`` (``"quadcopter"``, ``"boat"``, ...); ``None`` for none.
-
-    Returns
-    -------
-    dict
-        A new dict of the settings that override the backend's defaults for that vehicle;
-        empty when the backend has none for it (a custom model's kind, for instance).
-
-    Raises
-    ------
-    SolverNotFound
-        If ``name`` is unknown or its package is not installed.
-    """
-    info = backend_info(name)
-    if kind is None:
-        return {}
-    return dict(info.vehicle_settings.get(kind, {}))
-
-
-def make_backend(name: str, settings: Mapping[str, Any] | None = None, *,
-                 kind: str | None = None) -> Backend:
-    """Build the backend ``name``.
-
-    Parameters
-    ----------
-    name
-        Backend name, as for ``MPC(solver=...)``.
-    settings
-        Solver settings; they override, key by key, the vehicle's tuned settings, which
-        override the backend's defaults.
-    kind
-        The model's ``kind``, which selects the vehicle's tuned settings (none if ``None``).
-
-    Returns
-    -------
-    Backend
-        Not set up yet; its ``settings`` are the effective ones.
-
-    Raises
-    ------
-    SolverNotFound
-        If ``name`` is unknown or its package is not installed.
-    """
-    info = backend_info(name)
-    tuned = dict(info.vehicle_settings.get(kind, {})) if kind is not None else {}
-    if tuned:
-        logger.debug("%s for %s: tuned settings %s, caller's %s", name, kind, tuned,
-                     dict(settings or {}))
-    return info.factory(name, {**tuned, **(settings or {})})
+    @property
+    def install_hint(self) -> str:
+        """The command that installs this backend's package."""
+        if self.extra is not None:
+            return f"pip install 'ltv-mpc[{self.extra}]'"
+        return f"pip install {self.package or self.module}"

@@ -65,11 +65,12 @@ def riccati_terminal(A: FloatArray, B: FloatArray, Q: FloatArray, R: FloatArray,
     """
     nx, nu = B.shape
     Q_rho, R_rho = Q + rho * np.eye(nx), R + rho * np.eye(nu)
-    K = np.zeros((nu, nx))
-    P = Q.copy()
+    K: FloatArray = np.zeros((nu, nx))
+    P: FloatArray = Q.copy()
     for _ in range(5000):
         K_prev = K
-        K = np.linalg.solve(R_rho + B.T @ P @ B + 1e-8 * np.eye(nu), B.T @ P @ A)
+        gain = np.linalg.solve(R_rho + B.T @ P @ B + 1e-8 * np.eye(nu), B.T @ P @ A)
+        K = np.asarray(gain, dtype=float)
         P = Q_rho + A.T @ P @ (A - B @ K)
         if np.linalg.norm(K - K_prev) < 1e-10:
             break
@@ -102,7 +103,8 @@ class OsqpLTI:
         import osqp
         import scipy.sparse as sp
 
-        from ltv_mpc.solvers import vehicle_settings
+        from ltv_mpc.models import Quadcopter
+        from ltv_mpc.solvers import model_settings
 
         A, B, Q, R = lti["A"], lti["B"], lti["Q"], lti["R"]
         nx, nu = B.shape
@@ -116,7 +118,7 @@ class OsqpLTI:
                                  np.tile(lti["u_lo"], N)])
         self.u = np.concatenate([np.zeros((N + 1) * nx), np.tile(lti["x_hi"], N + 1),
                                  np.tile(lti["u_hi"], N)])
-        self.settings = {"verbose": False, **vehicle_settings("osqp", "quadcopter")}
+        self.settings = {"verbose": False, **model_settings("osqp", Quadcopter)}
         self.solver = osqp.OSQP()
         self.solver.setup(P=P, q=np.zeros(P.shape[0]), A=sp.vstack([Aeq, Aineq], format="csc"),
                           l=self.l, u=self.u, **self.settings)
