@@ -305,14 +305,24 @@ def default_campaign_dir(seed: int) -> Path:
     return Path("runs") / f"campaign-{seed}-{stamp}"
 
 
+#: The files :func:`run_campaign` writes in its folder (and the glob of its scenario files).
+CAMPAIGN_FILES = ("campaign.csv", "campaign.csv.tmp", "summary.json", ".summary.json.tmp")
+CAMPAIGN_GLOBS = ("scenarios/run-*.toml",)
+
+#: ``on_row(done, total, row)``: called as each run of a campaign or sweep completes.
+OnRow = Callable[[int, int, dict[str, Any]], None]
+
+
 def run_campaign(config: CampaignConfig, *, out_dir: str | Path | None = None,
-                 executor: Executor | None = None, progress: bool = False) -> CampaignResult:
+                 executor: Executor | None = None, progress: bool = False,
+                 on_row: OnRow | None = None) -> CampaignResult:
     """Run a campaign; never raises on a failing run.
 
     Files in ``out_dir`` (none when ``None``): ``scenarios/run-NNNN.toml`` (each run, to
     reproduce it with ``ltv-mpc simulate``), ``campaign.csv`` (a row appended and flushed as
     each run completes, sorted by run at the end) and ``summary.json`` (``"complete": false``
-    until the campaign finishes, also when it is interrupted).
+    until the campaign finishes, also when it is interrupted). ``progress`` shows a tqdm bar
+    on a terminal; ``on_row(done, total, row)`` is called as each run completes.
     """
     executor = executor if executor is not None else ProcessExecutor()
     scenarios = campaign_scenarios(config)
@@ -332,6 +342,8 @@ def run_campaign(config: CampaignConfig, *, out_dir: str | Path | None = None,
                 writer.write(row)
             if bar is not None:
                 bar.update(1)
+            if on_row is not None:
+                on_row(len(rows), len(items), row)
         complete = True
     finally:
         if bar is not None:
@@ -410,26 +422,33 @@ def _sweep_row(item: tuple[float, str, int, Scenario]) -> dict[str, Any]:
 
 def loss_sweep(scenario: Scenario, losses: Iterable[float], seeds: Iterable[int], *,
                resends: Sequence[str] = ("none", "ack"), resend_after: int = 3,
-               executor: Executor | None = None) -> list[dict[str, Any]]:
+               executor: Executor | None = None,
+               on_row: OnRow | None = None) -> list[dict[str, Any]]:
     """Run ``scenario`` for every loss probability, network seed and agreement mechanism.
 
     Returns one row per run (:data:`SWEEP_COLUMNS`), sorted by loss, mechanism and seed;
-    aggregate them with :func:`sweep_table`.
+    aggregate them with :func:`sweep_table`. ``on_row(done, total, row)`` is called as each
+    run completes.
     """
     items = [(float(loss), resend, int(seed), scenario.replace(
         network=dataclasses.replace(scenario.network, loss=float(loss), seed=int(seed),
                                     resend=resend, resend_after=resend_after)))
              for loss in losses for resend in resends for seed in seeds]
     executor = executor if executor is not None else ProcessExecutor()
-    rows = [r if isinstance(r, dict) else {"loss": items[i][0], "resend": items[i][1],
-                                           "seed": items[i][2], "landed": False,
-                                           "rendezvous": False, "reason": f"error: {r}"}
-            for i, r in executor.map_unordered(_sweep_row, items)]
+    rows: list[dict[str, Any]] = []
+    for i, r in executor.map_unordered(_sweep_row, items):
+        rows.append(r if isinstance(r, dict) else {"loss": items[i][0], "resend": items[i][1],
+                                                   "seed": items[i][2], "landed": False,
+                                                   "rendezvous": False,
+                                                   "reason": f"error: {r}"})
+        if on_row is not None:
+            on_row(len(rows), len(items), rows[-1])
     return sorted(rows, key=lambda r: (r["loss"], r["resend"], r["seed"]))
 
 
 def sweep_table(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Per (loss, mechanism): runs, landing and rendezvous rates, mean messages, disagreement."""
+    """Per (loss, mechanism): runs, how many landed and reached rendezvous (counts, out of
+    ``runs``), mean messages and disagreement (m)."""
     groups: dict[tuple[float, str], list[dict[str, Any]]] = {}
     for r in rows:
         groups.setdefault((r["loss"], r["resend"]), []).append(r)
@@ -439,8 +458,8 @@ def sweep_table(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         return float(np.mean(v)) if v else float("nan")
 
     return [{"loss": loss, "resend": resend, "runs": len(g),
-             "landed": mean([bool(r["landed"]) for r in g]),
-             "rendezvous": mean([bool(r["rendezvous"]) for r in g]),
+             "landed": sum(bool(r["landed"]) for r in g),
+             "rendezvous": sum(bool(r["rendezvous"]) for r in g),
              "messages": mean([r.get("messages_sent") for r in g]),
              "disagreement_max_m": mean([r.get("theta_disagreement_max") for r in g]),
              "disagreement_steps": mean([r.get("disagreement_steps") for r in g]),

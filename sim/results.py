@@ -14,7 +14,10 @@ A run directory holds:
 ``trajectories.npz``
     NumPy arrays (no pickles: load with ``allow_pickle=False``), see :class:`Trace`.
 ``summary.json``
-    The run summary (see :func:`sim.runner.summarize`).
+    The run summary (see :func:`sim.runner.summarize`), replaced atomically. While the run
+    goes it is a running summary (:func:`running_summary`: ``"incomplete_reason":
+    "running"``, the process id, host and a heartbeat refreshed every few seconds), so that
+    :func:`load_run` can tell a run still going from one whose process was killed.
 ``*.png``
     The plots of :mod:`sim.plots`.
 """
@@ -22,6 +25,9 @@ A run directory holds:
 from __future__ import annotations
 
 import json
+import os
+import socket
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
@@ -210,23 +216,111 @@ def save_arrays(path: Path, arrays: dict[str, np.ndarray]) -> None:
     np.savez(path, **arrays)  # type: ignore[arg-type]
 
 
+def write_text_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file and a rename, so that a reader (or
+    a kill) never sees half a file."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    with tmp.open("w", encoding="utf-8") as f:
+        f.write(text)
+        f.flush()
+    os.replace(tmp, path)
+
+
 def write_summary(path: Path, summary: dict[str, Any]) -> None:
-    """Write ``summary.json`` (indented)."""
-    path.write_text(dumps_json(summary, indent=2) + "\n", encoding="utf-8")
+    """Write ``summary.json`` (indented, atomically)."""
+    write_text_atomic(path, dumps_json(summary, indent=2) + "\n")
+
+
+#: ``incomplete_reason`` of a running summary.
+RUNNING = "running"
+#: What :func:`load_run` reports for a running summary whose process no longer exists.
+PROCESS_GONE = "interrupted (process gone)"
+
+
+def running_summary(name: str, *, steps: int, steps_total: int,
+                    started: float | None = None) -> dict[str, Any]:
+    """The summary of a run still going: ``complete`` false, ``incomplete_reason``
+    ``"running"``, ``pid`` and ``host`` of the process, ``started`` and ``heartbeat`` (Unix
+    times, s) and the steps done so far."""
+    now = time.time()
+    return {"scenario": name, "complete": False, "incomplete_reason": RUNNING,
+            "steps": steps, "steps_total": steps_total, "pid": os.getpid(),
+            "host": socket.gethostname(), "started": now if started is None else started,
+            "heartbeat": now}
+
+
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # exists, owned by someone else
+        return True
+    return True
+
+
+def run_status(summary: dict[str, Any]) -> str:
+    """``"complete"``, ``"running"``, :data:`PROCESS_GONE`, or ``"incomplete: <reason>"``.
+
+    A running summary written on this host whose process id no longer exists is
+    :data:`PROCESS_GONE` (the run was killed, e.g. by SIGKILL, before it could say so).
+    """
+    if summary.get("complete"):
+        return "complete"
+    reason = summary.get("incomplete_reason")
+    if reason == RUNNING:
+        pid = summary.get("pid")
+        same_host = summary.get("host") == socket.gethostname()
+        if isinstance(pid, int) and same_host and not _process_alive(pid):
+            return PROCESS_GONE
+        return RUNNING
+    return f"incomplete: {reason}"
+
+
+def read_steps(path: Path) -> tuple[list[dict[str, Any]], bool]:
+    """The records of ``steps.jsonl`` and whether its last line was torn (cut short by a
+    kill, and skipped). A bad line before the last is an error.
+
+    Raises
+    ------
+    ValueError
+        If a line other than the last is not JSON.
+    """
+    lines = [line for line in path.read_text(encoding="utf-8", errors="replace").splitlines()
+             if line.strip()]
+    records: list[dict[str, Any]] = []
+    for i, line in enumerate(lines):
+        try:
+            records.append(json.loads(line))
+        except json.JSONDecodeError as exc:
+            if i == len(lines) - 1:
+                return records, True
+            raise ValueError(f"{path}: line {i + 1} is not JSON ({exc.msg})") from None
+    return records, False
 
 
 @dataclass(frozen=True)
 class LoadedRun:
-    """A run directory read back: summary, per-step records and arrays."""
+    """A run directory read back: summary, per-step records and arrays.
+
+    ``status`` is :func:`run_status` of the summary; ``torn`` says whether the last line of
+    ``steps.jsonl`` was cut short (it is left out of ``steps``).
+    """
 
     path: Path
     summary: dict[str, Any]
     steps: list[dict[str, Any]]
     arrays: dict[str, np.ndarray]
+    status: str = "complete"
+    torn: bool = False
 
 
 def load_run(path: str | Path) -> LoadedRun:
     """Read a run directory written by :func:`sim.runner.run_scenario`.
+
+    A run killed while running (its summary says ``"running"`` but its process is gone) is
+    reported with ``incomplete_reason`` :data:`PROCESS_GONE` in the returned summary (the file
+    is left as it is) and ``steps`` taken from ``steps.jsonl``.
 
     Raises
     ------
@@ -235,12 +329,16 @@ def load_run(path: str | Path) -> LoadedRun:
     """
     root = Path(path)
     summary = json.loads((root / "summary.json").read_text(encoding="utf-8"))
+    status = run_status(summary)
     steps_path = root / "steps.jsonl"
-    steps = ([json.loads(line) for line in steps_path.read_text(encoding="utf-8").splitlines()
-              if line.strip()] if steps_path.exists() else [])
+    steps, torn = read_steps(steps_path) if steps_path.exists() else ([], False)
+    if status == PROCESS_GONE:
+        summary = {**summary, "incomplete_reason": PROCESS_GONE, "steps": len(steps),
+                   "failure_reason": f"incomplete: {PROCESS_GONE}"}
     arrays: dict[str, np.ndarray] = {}
     npz = root / "trajectories.npz"
     if npz.exists():
         with np.load(npz, allow_pickle=False) as data:
             arrays = {k: data[k] for k in data.files}
-    return LoadedRun(path=root, summary=summary, steps=steps, arrays=arrays)
+    return LoadedRun(path=root, summary=summary, steps=steps, arrays=arrays, status=status,
+                     torn=torn)

@@ -31,6 +31,7 @@ import dataclasses
 import datetime
 import logging
 import sys
+import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -124,7 +125,8 @@ def run_scenario(scenario: Scenario, *, solver: str | None = None, terminal: str
                  out_dir: str | Path | None = None, progress: bool = False,
                  on_step: Callable[[StepInfo], None] | None = None,
                  solver_settings: Mapping[str, Any] | None = None,
-                 settings_by_kind: Mapping[str, Mapping[str, Any]] | None = None) -> RunResult:
+                 settings_by_kind: Mapping[str, Mapping[str, Any]] | None = None,
+                 on_phase: Callable[[str], None] | None = None) -> RunResult:
     """Run Algorithm 1 in closed loop.
 
     Parameters
@@ -136,7 +138,10 @@ def run_scenario(scenario: Scenario, *, solver: str | None = None, terminal: str
     out_dir
         Directory to write ``scenario.toml``, ``steps.jsonl`` (as the run goes),
         ``trajectories.npz`` and ``summary.json`` into; ``None`` writes nothing. Every file is
-        written inside it under a fixed name.
+        written inside it under a fixed name. Nothing is written (and the directory is not
+        created) before the controllers are set up, so a run stopped during set-up leaves
+        nothing behind; from then on ``summary.json`` is a running summary with the process
+        id and a heartbeat (:func:`sim.results.running_summary`) until the final one.
     progress
         Show a tqdm progress bar on stderr when it is a terminal (silent otherwise, and when
         tqdm is not installed).
@@ -151,6 +156,9 @@ def run_scenario(scenario: Scenario, *, solver: str | None = None, terminal: str
         ``solver_settings`` to the agents of that kind only. Neither is part of the scenario
         (``scenario.toml`` does not carry them): ``summary.json`` records each agent's
         effective settings under ``agents[i]["solver_settings"]``.
+    on_phase
+        Called with a short description when a phase starts: the set-up of the controllers
+        (where numba compiles on first use), then the closed loop.
 
     Returns
     -------
@@ -162,12 +170,15 @@ def run_scenario(scenario: Scenario, *, solver: str | None = None, terminal: str
         If a plant state becomes non-finite. As for any exception (``KeyboardInterrupt``
         included), the completed steps are on disk in ``steps.jsonl`` and ``summary.json`` and
         ``trajectories.npz`` are written with ``"complete": false`` and the reason before the
-        exception propagates.
+        exception propagates. An exception with a ``signal_name`` attribute (the command
+        line's SIGINT and SIGTERM) is recorded as ``"interrupted by SIGTERM"``.
     """
     changes = {k: v for k, v in (("solver", solver), ("terminal", terminal)) if v is not None}
     if changes:
         scenario = scenario.replace(**changes)
     s = scenario
+    if on_phase is not None:
+        on_phase("setting up the controllers (compiles on first use)")
     models = [make_model(a.kind) for a in s.agents]
     theta_set = ThetaSet(platform_height=s.platform_height, box=s.theta_box)
     states = [initial_state(m, a) for m, a in zip(models, s.agents, strict=True)]
@@ -192,26 +203,55 @@ def run_scenario(scenario: Scenario, *, solver: str | None = None, terminal: str
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         (out / "scenario.toml").write_text(dumps(s), encoding="utf-8")
-        results.write_summary(out / "summary.json", {"scenario": s.name, "complete": False,
-                                                     "incomplete_reason": "running"})
+        loop.heartbeat = _Heartbeat(out / "summary.json", s.name, loop.n_steps)
+        loop.heartbeat.beat(0)
         loop.writer = results.StepWriter(out / "steps.jsonl")
+    if on_phase is not None:
+        on_phase(f"running {loop.n_steps} steps of {s.dt:g} s")
     bar = _progress_bar(loop.n_steps, s.name) if progress else None
     try:
         loop.run(on_step, bar)
     except BaseException as exc:
         loop.close(bar)
-        reason = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+        reason = _reason(exc)
         summary, arrays = loop.finish(incomplete_reason=reason)
         if out is not None:
             _save(out, arrays, summary)
         logger.error("%s: run stopped at step %d: %s", s.name, loop.k, reason)
         raise
     loop.close(bar)
-    summary, arrays = loop.finish()
+    summary, arrays = loop.finish(incomplete_reason=None if loop.n_steps else (
+        f"no steps: duration {s.duration:g} s is shorter than dt = {s.dt:g} s"))
     if out is not None:
         _save(out, arrays, summary)
     return RunResult(scenario=s, summary=summary, arrays=arrays,
                      messages=tuple(loop.channel.log), out_dir=out)
+
+
+def _reason(exc: BaseException) -> str:
+    """``incomplete_reason`` of a run stopped by ``exc``."""
+    signal_name = getattr(exc, "signal_name", None)
+    if signal_name is not None:
+        return f"interrupted by {signal_name}"
+    return f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+
+
+class _Heartbeat:
+    """Rewrites the running summary at most every :attr:`interval` seconds."""
+
+    interval = 2.0
+
+    def __init__(self, path: Path, name: str, steps_total: int) -> None:
+        self.path, self.name, self.steps_total = path, name, steps_total
+        self.started = time.time()
+        self.last = -float("inf")
+
+    def beat(self, steps: int) -> None:
+        now = time.monotonic()
+        if now - self.last >= self.interval:
+            self.last = now
+            results.write_summary(self.path, results.running_summary(
+                self.name, steps=steps, steps_total=self.steps_total, started=self.started))
 
 
 def _make_agent(s: Scenario, i: int, model: Model, spec: AgentSpec, theta0: FloatArray,
@@ -251,6 +291,7 @@ class _Loop:
         self.quads = [i for i, m in enumerate(models) if m.kind == "quadcopter"]
         self.n_steps = round(s.duration / s.dt)
         self.writer: results.StepWriter | None = None
+        self.heartbeat: _Heartbeat | None = None
         self.trace = results.Trace([m.kind for m in models])
         self.negotiating = True
         self.negotiation_steps = 0
@@ -269,6 +310,8 @@ class _Loop:
             self.step(k, round(k * s.dt, 9), on_step)
             if bar is not None:
                 bar.update(1)
+            if self.heartbeat is not None:
+                self.heartbeat.beat(k + 1)
             self.touchdown = _touchdown(s, self.models, self.states, self.quads, self.boats,
                                         round((k + 1) * s.dt, 9))
             if self.touchdown is not None:
@@ -415,16 +458,26 @@ def summarize(s: Scenario, arrays: dict[str, np.ndarray], models: list[Model],
     ``failure_reason`` says why a run did not land. ``messages_sent`` counts every message,
     the agreement mechanism's resends and acks included (also counted apart).
     ``theta_disagreement_max`` is the largest distance between two agents' copies of theta at
-    the end of a negotiation step, ``disagreement_steps`` the steps where it exceeded 1 mm.
+    the end of a negotiation step, ``disagreement_steps`` the steps where it exceeded 1 mm, and
+    ``theta_disagreement_final`` the distance when the negotiation ended (at rendezvous, or at
+    the last step without one), so it never exceeds the maximum: after rendezvous the
+    quadcopter's theta follows the platform, which is not a disagreement.
+    ``agents[i]["deadline_misses"]`` counts the steps after the first whose Algorithm-1 work
+    (``step_ms``) took longer than the sampling period ``dt`` (see
+    :func:`deadline_warnings`). ``rendezvous_time`` is null exactly when ``rendezvous`` is
+    false. A run without a single step is never complete (``incomplete_reason`` says why).
     """
     M = len(agents)
     if len(arrays["t"]) <= 1:
-        return {"scenario": s.name, "complete": incomplete_reason is None,
-                "incomplete_reason": incomplete_reason, "steps": 0, "landed": False,
-                "rendezvous": False, "touchdown": False,
-                "failure_reason": f"incomplete: {incomplete_reason}"}
+        reason = incomplete_reason or "no steps run"
+        return {"scenario": s.name, "complete": False, "incomplete_reason": reason,
+                "dt": s.dt, "steps": 0, "landed": False, "rendezvous": False,
+                "rendezvous_time": None, "touchdown": False, "touchdown_time": None,
+                "landing_offset_xy": None, "failure_reason": f"incomplete: {reason}"}
     K = len(arrays["t"]) - 1
     disagreement = arrays["theta_disagreement"]
+    negotiated = disagreement[arrays["negotiating"][:len(disagreement)]]
+    dt_ms = 1e3 * s.dt
     usable = all(bool(np.all(np.isin(arrays[f"agent{i}_status"],
                                      ("solved", "solved_inaccurate")))) for i in range(M))
     fallback = int(sum(np.sum(arrays[f"agent{i}_fallback"]) for i in range(M)))
@@ -448,6 +501,7 @@ def summarize(s: Scenario, arrays: dict[str, np.ndarray], models: list[Model],
             "terminal_violated_steps": int(np.sum(~arrays[f"agent{i}_hard_satisfied"])),
             "max_terminal_miss": float(np.max(arrays[f"agent{i}_terminal_miss"])),
             "step_ms": _stats(arrays[f"agent{i}_timing_agent"][1:]),
+            "deadline_misses": int(np.sum(arrays[f"agent{i}_timing_agent"][1:] > dt_ms)),
             "solve_ms": _stats(arrays[f"agent{i}_timing_solve"][1:]),
             "trigger_ms": _stats(arrays[f"agent{i}_timing_trigger"][1:]),
         })
@@ -458,7 +512,7 @@ def summarize(s: Scenario, arrays: dict[str, np.ndarray], models: list[Model],
     summary = {
         "scenario": s.name,
         "complete": incomplete_reason is None, "incomplete_reason": incomplete_reason,
-        "terminal": s.terminal, "solver": s.solver, "mode": s.mode,
+        "terminal": s.terminal, "solver": s.solver, "mode": s.mode, "dt": s.dt,
         "alpha_policy": s.alpha_policy,
         "rendezvous": rendezvous_k is not None,
         "rendezvous_time": None if rendezvous_k is None else round(rendezvous_k * s.dt, 9),
@@ -479,7 +533,7 @@ def summarize(s: Scenario, arrays: dict[str, np.ndarray], models: list[Model],
         "network": dataclasses.asdict(s.network),
         "theta_disagreement_max": float(np.max(disagreement)) if len(disagreement) else 0.0,
         "disagreement_steps": int(np.sum(disagreement > 1e-3)),
-        "theta_disagreement_final": theta_disagreement(agents),
+        "theta_disagreement_final": float(negotiated[-1]) if len(negotiated) else 0.0,
         "messages_periodic": baseline.messages,
         "message_ratio": messages / baseline.messages if baseline.messages else None,
         "floats_sent": channel.counters.floats_sent,
@@ -496,6 +550,22 @@ def summarize(s: Scenario, arrays: dict[str, np.ndarray], models: list[Model],
     }
     summary["failure_reason"] = failure_reason(summary)
     return summary
+
+
+def deadline_warnings(summary: Mapping[str, Any]) -> list[str]:
+    """One line per agent whose median step (``step_ms``) exceeds the sampling period: such a
+    controller could not run in real time at this ``dt``."""
+    dt = summary.get("dt")
+    lines = []
+    for i, row in enumerate(summary.get("agents", [])):
+        median = row.get("step_ms", {}).get("median")
+        if dt is None or median is None or not median > 1e3 * dt:
+            continue
+        lines.append(f"agent {i} ({row.get('kind')}): median step {median:.0f} ms exceeds the "
+                     f"sampling period dt = {1e3 * dt:.0f} ms ({row.get('deadline_misses')} of "
+                     f"{summary.get('steps', 0) - 1} steps missed the deadline; solver "
+                     f"{summary.get('solver')})")
+    return lines
 
 
 def _settings_record(backend: Any) -> dict[str, Any] | None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from dataclasses import dataclass
 from typing import Any, NoReturn
@@ -145,8 +146,24 @@ def build_parser() -> argparse.ArgumentParser:
                        help="fraction of the kappa bound, in [0, 1) (default 0.9)")
     parser.add_argument("--points", type=int, default=2000,
                         help="initial states of the simulation check (default 2000)")
-    parser.add_argument("--json", metavar="FILE", help="also write the results to FILE")
+    parser.add_argument("--json", metavar="FILE", help="also write the results as JSON to FILE "
+                        "('-': to standard output, which then carries nothing else; the "
+                        "report goes to standard error)")
     return parser
+
+
+def _json_target_error(value: str) -> str | None:
+    """Why ``--json value`` cannot be written (checked before any work), or ``None``."""
+    if value == "-":
+        return None
+    parent = os.path.dirname(value) or "."
+    if os.path.isdir(value):
+        return f"--json: got {value!r}, which is a directory; expected a file name"
+    if not os.path.isdir(parent):
+        return f"--json: got {value!r}, but the directory {parent!r} does not exist"
+    if not os.access(value if os.path.exists(value) else parent, os.W_OK):
+        return f"--json: got {value!r}, which is not writable"
+    return None
 
 
 def terminal_command(argv: list[str] | None = None) -> int:
@@ -164,6 +181,10 @@ def terminal_command(argv: list[str] | None = None) -> int:
         return 2
     except SystemExit as exc:  # --help
         return exc.code if isinstance(exc.code, int) else 0
+    problem = None if args.json is None else _json_target_error(args.json)
+    if problem is not None:
+        print(f"{PROG}: error: {problem}", file=sys.stderr)
+        return 2
     kinds = [args.agent] if args.agent else ["quadcopter", "boat"]
     reports: list[AgentReport] = []
     for kind in kinds:
@@ -174,8 +195,13 @@ def terminal_command(argv: list[str] | None = None) -> int:
         except ConfigError as exc:
             print(f"{PROG}: error: {kind}: {exc}", file=sys.stderr)
             return 2
-    print("\n\n".join(format_report(rep) for rep in reports))
-    if args.json:
+    to_stdout = args.json == "-"
+    print("\n\n".join(format_report(rep) for rep in reports),
+          file=sys.stderr if to_stdout else sys.stdout)
+    if to_stdout:
+        json.dump({"agents": [report_json(rep) for rep in reports]}, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    elif args.json:
         try:
             with open(args.json, "w", encoding="utf-8") as stream:
                 json.dump({"agents": [report_json(rep) for rep in reports]}, stream, indent=2)

@@ -1,34 +1,42 @@
-"""The ``ltv-mpc`` command line.
+"""The ``ltv-mpc`` command line: one module per command, shared conventions in
+:mod:`sim.cli.output` (see ``docs/cli.md``).
 
-``ltv-mpc simulate NAME|FILE [--solver S] [--terminal T] [--out DIR] [--json FILE] [--no-plots]``
-    Run a scenario in closed loop and write its outputs (see :mod:`sim.results`).
+``ltv-mpc simulate NAME|FILE``
+    Run a scenario in closed loop and write its outputs (:mod:`sim.cli.simulate`).
 ``ltv-mpc scenarios [--show NAME]``
-    List the built-in scenarios, or print one as TOML.
-``ltv-mpc campaign --runs N --seed S [--out DIR] [--workers W] [--duration D] ...``
+    List the built-in scenarios with their descriptions, or print one as TOML.
+``ltv-mpc campaign --runs N --seed S``
     A seeded soak of random scenarios (:mod:`sim.campaign`): ``campaign.csv`` and a summary.
-``ltv-mpc loss-sweep [SCENARIO] [--losses 0,0.1,...] [--seeds K] [--workers W] [--json FILE]``
-    Landing rate, messages and theta disagreement per loss probability, without and with the
-    acknowledgement mechanism (``resend = "ack"``).
+``ltv-mpc loss-sweep [SCENARIO]``
+    Landing and agreement per loss probability, without and with acknowledgements.
 ``ltv-mpc terminal ...``, ``ltv-mpc bench ...``
     Terminal-set report and timing benchmark (other packages; imported on use).
 
-A user error (bad flag, bad scenario) prints one line ``ltv-mpc: error: <message>`` on stderr
-and exits with code 2, without a traceback. A run that fails (non-finite plant state) prints
-one line and exits with code 1, its outputs up to the failure written; Ctrl-C exits with 130.
+A user error (bad flag, bad scenario, an output location that cannot be used) prints one line
+``ltv-mpc: error: <message>`` on stderr and exits with code 2, without a traceback, before any
+work. A run that fails (non-finite plant state) prints one line and exits with code 1, its
+outputs up to the failure written; SIGINT (Ctrl-C) exits with 130 and SIGTERM with 143, each
+saying what was saved.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Callable, Sequence
-from pathlib import Path
+from importlib import metadata
 from typing import NoReturn
 
-from ltv_mpc.errors import LtvMpcError, SimulationError
-from sim.cli.argtypes import int_at_least, positive_float, probabilities, probability
+from sim.cli import campaign, delegate, loss_sweep, scenarios, simulate
+from sim.cli.interrupt import describe, exit_code, signals_as_interrupts
+from sim.cli.output import OutputError
 
 PROG = "ltv-mpc"
+
+_COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
+    "simulate": simulate.run, "scenarios": scenarios.run, "campaign": campaign.run,
+    "loss-sweep": loss_sweep.run}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -39,175 +47,82 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
-def _parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog=PROG, description="Event-triggered distributed MPC "
-                     "rendezvous of a quadcopter landing on a boat.")
-    sub = parser.add_subparsers(dest="command", required=True)
-    sim = sub.add_parser("simulate", help="run a scenario in closed loop")
-    sim.add_argument("scenario", help="built-in name or TOML file")
-    sim.add_argument("--solver", help="QP solver (overrides the scenario)")
-    sim.add_argument("--terminal", choices=("ellipsoid", "polytope", "none"),
-                     help="terminal constraint (overrides the scenario)")
-    sim.add_argument("--out", type=Path, help="output directory (default runs/<name>-<time>/)")
-    sim.add_argument("--json", dest="json_path",
-                     help="also write the summary to FILE ('-' for stdout)")
-    sim.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
-    scen = sub.add_parser("scenarios", help="list the built-in scenarios")
-    scen.add_argument("--show", metavar="NAME", help="print a scenario (or a file) as TOML")
-    camp = sub.add_parser("campaign", help="seeded soak of random scenarios")
-    camp.add_argument("--runs", type=int_at_least(1), required=True, help="number of runs")
-    camp.add_argument("--seed", type=int_at_least(0), default=0, help="campaign seed")
-    camp.add_argument("--out", type=Path, help="output directory "
-                      "(default runs/campaign-<seed>-<time>/)")
-    camp.add_argument("--workers", type=int_at_least(1), default=2,
-                      help="worker processes (default 2; 1 runs in this process)")
-    camp.add_argument("--duration", type=positive_float, default=20.0,
-                      help="simulated seconds per run (default 20)")
-    camp.add_argument("--max-wind", type=positive_float, default=8.0,
-                      help="largest wind acceleration, m/s^2 (default 8)")
-    camp.add_argument("--max-loss", type=probability, default=0.3,
-                      help="largest message-loss probability (default 0.3)")
-    camp.add_argument("--resend", choices=("none", "ack"), default="none",
-                      help="agreement mechanism under loss (default none, the paper's)")
-    camp.add_argument("--json", dest="json_path", help="also write the summary to FILE "
-                      "('-' for stdout)")
-    sweep = sub.add_parser("loss-sweep", help="landing and agreement against message loss")
-    sweep.add_argument("scenario", nargs="?", default="wind", help="built-in or TOML file "
-                       "(default wind)")
-    sweep.add_argument("--losses", type=probabilities, default=[0.0, 0.1, 0.3, 0.5],
-                       help="comma-separated loss probabilities (default 0,0.1,0.3,0.5)")
-    sweep.add_argument("--seeds", type=int_at_least(1), default=5,
-                       help="network seeds per loss (default 5)")
-    sweep.add_argument("--workers", type=int_at_least(1), default=2)
-    sweep.add_argument("--json", dest="json_path", help="also write the rows to FILE")
-    sub.add_parser("terminal", help="terminal-set report", add_help=False)
-    sub.add_parser("bench", help="timing benchmark", add_help=False)
-    return parser
+def version() -> str:
+    """The installed version of the ``ltv-mpc`` distribution."""
+    try:
+        return metadata.version("ltv-mpc")
+    except metadata.PackageNotFoundError:
+        return "unknown (not installed)"
 
 
-def _simulate(args: argparse.Namespace) -> int:
-    from sim.results import dumps_json
-    from sim.runner import default_out_dir, run_scenario
-    from sim.scenario import load_scenario
-
-    scenario = load_scenario(args.scenario)
-    out = args.out if args.out is not None else default_out_dir(scenario.name)
-    result = run_scenario(scenario, solver=args.solver, terminal=args.terminal, out_dir=out,
-                          progress=True)
-    if not args.no_plots:
-        from sim.plots import plot_run
-
-        plot_run(out)
-    text = dumps_json(result.summary, indent=2)
-    if args.json_path == "-":
-        print(text)
-    elif args.json_path:
-        Path(args.json_path).write_text(text + "\n", encoding="utf-8")
-    s = result.summary
-    if args.json_path != "-":
-        print(f"{s['scenario']}: rendezvous={s['rendezvous']} at {s['rendezvous_time']} s, "
-              f"landed={s['landed']} (offset {s['landing_offset_xy']} m), "
-              f"messages {s['messages_sent']} vs periodic {s['messages_periodic']}; "
-              f"outputs in {out}")
-    return 0
-
-
-def _scenarios(args: argparse.Namespace) -> int:
-    from sim.scenario import builtin_names, dumps, load_scenario
-
-    if args.show:
-        sys.stdout.write(dumps(load_scenario(args.show)))
-        return 0
-    for name in builtin_names():
-        print(name)
-    return 0
-
-
-def _campaign(args: argparse.Namespace) -> int:
-    from sim.campaign import CampaignConfig, default_campaign_dir, make_executor, run_campaign
-    from sim.results import dumps_json
-
-    config = CampaignConfig(runs=args.runs, seed=args.seed, duration=args.duration,
-                            max_wind=args.max_wind, max_loss=args.max_loss, resend=args.resend)
-    out = args.out if args.out is not None else default_campaign_dir(args.seed)
-    result = run_campaign(config, out_dir=out, executor=make_executor(args.workers),
-                          progress=True)
-    s = result.summary
-    if args.json_path == "-":
-        print(dumps_json(s, indent=2))
-    else:
-        if args.json_path:
-            Path(args.json_path).write_text(dumps_json(s, indent=2) + "\n", encoding="utf-8")
-        print(f"campaign seed {args.seed}: {s['landed']}/{s['runs_done']} landed, "
-              f"{s['errors']} errors, {s['fallback_steps']} fallback steps; outputs in {out}")
-    return 0
-
-
-def _loss_sweep(args: argparse.Namespace) -> int:
-    from sim.analysis import format_table
-    from sim.campaign import loss_sweep, make_executor, sweep_table
-    from sim.results import dumps_json
-    from sim.scenario import load_scenario
-
-    scenario = load_scenario(args.scenario)
-    rows = loss_sweep(scenario, args.losses, range(args.seeds),
-                      executor=make_executor(args.workers))
-    table = sweep_table(rows)
-    if args.json_path:
-        Path(args.json_path).write_text(dumps_json({"rows": rows, "table": table}, indent=2)
-                                        + "\n", encoding="utf-8")
-    print(format_table(table))
-    return 0
-
-
-_COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
-    "simulate": _simulate, "scenarios": _scenarios, "campaign": _campaign,
-    "loss-sweep": _loss_sweep}
+def parser() -> argparse.ArgumentParser:
+    """The parser of ``ltv-mpc`` (the delegated commands parse their own arguments)."""
+    p = _Parser(prog=PROG, description="Event-triggered distributed MPC rendezvous of a "
+                "quadcopter landing on a boat.")
+    p.add_argument("--version", action="version", version=f"{PROG} {version()}",
+                   help="print the version and exit")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND",
+                           parser_class=_Parser)
+    simulate.add_parser(sub)
+    scenarios.add_parser(sub)
+    campaign.add_parser(sub)
+    loss_sweep.add_parser(sub)
+    for name, text in delegate.COMMANDS.items():
+        sub.add_parser(name, help=text, add_help=False)
+    return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``ltv-mpc``; returns the exit code."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv and argv[0] in ("terminal", "bench"):
-        return _delegate(argv[0], argv[1:])
+    if argv and argv[0] in delegate.COMMANDS:
+        return _guarded(lambda: _delegate(argv[0], argv[1:]))
     try:
-        args = _parser().parse_args(argv)
-    except SystemExit as exc:  # --help (0) or a bad flag (2, one line already printed)
-        return int(exc.code or 0) if not isinstance(exc.code, str) else 2
+        args = parser().parse_args(argv)
+    except SystemExit as exc:  # --help, --version (0) or a bad flag (2, one line printed)
+        return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
+    return _guarded(lambda: _COMMANDS[args.command](args))
+
+
+def _guarded(run: Callable[[], int]) -> int:
+    """Run a command with SIGINT/SIGTERM as exceptions; user errors as one line, exit 2."""
     try:
-        return _COMMANDS[args.command](args)
-    except SimulationError as exc:
-        print(f"{PROG}: run failed: {exc} (the steps up to the failure are saved)",
-              file=sys.stderr)
+        with signals_as_interrupts():
+            return run()
+    except SystemExit as exc:
+        return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
+    except OutputError as exc:
+        return _error(str(exc))
+    except KeyboardInterrupt as exc:
+        print(f"{PROG}: {describe(exc)}", file=sys.stderr)
+        return exit_code(exc)
+    except BrokenPipeError:  # piped into e.g. `head`, which stopped reading
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # so that the exit flush does not fail again
         return 1
-    except (LtvMpcError, FileNotFoundError) as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"{PROG}: interrupted (completed steps and an incomplete summary are saved)",
-              file=sys.stderr)
-        return 130
+    except Exception as exc:
+        from ltv_mpc.errors import LtvMpcError, SimulationError
+
+        if isinstance(exc, SimulationError):
+            print(f"{PROG}: run failed: {exc}", file=sys.stderr)
+            return 1
+        if isinstance(exc, LtvMpcError | FileNotFoundError):
+            return _error(str(exc))
+        raise
+
+
+def _error(message: str) -> int:
+    print(f"{PROG}: error: {message}", file=sys.stderr)
+    return 2
 
 
 def _delegate(command: str, rest: list[str]) -> int:
-    run: Callable[[list[str]], int]
     try:
-        if command == "terminal":
-            from terminal_sets.report import terminal_command
-
-            run = terminal_command
-        else:
-            from sim.bench.bench import bench_command
-
-            run = bench_command
+        run = delegate.load(command)
     except ImportError as exc:
-        print(f"{PROG}: error: '{command}' is not available: {exc}", file=sys.stderr)
-        return 2
-    try:
-        return int(run(rest))
-    except (LtvMpcError, FileNotFoundError) as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return 2
+        return _error(f"'{command}' is not available: {exc}")
+    return int(run(rest))
+
 
 if __name__ == "__main__":
     raise SystemExit(main())

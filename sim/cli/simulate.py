@@ -1,0 +1,133 @@
+"""``ltv-mpc simulate``: one scenario in closed loop, its files, plots and a summary line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from sim.cli.common import add_json, add_out, add_quiet
+from sim.cli.interrupt import describe, exit_code
+from sim.cli.output import Output, check_json_path, distance, prepare_out_dir, seconds
+
+#: The files a run writes in its folder, besides the plots (:data:`sim.plots.FILES`).
+RUN_FILES = ("scenario.toml", "steps.jsonl", "trajectories.npz", "summary.json",
+             ".summary.json.tmp")
+
+
+def add_parser(sub: Any) -> None:
+    """Register ``simulate``."""
+    p = sub.add_parser("simulate", help="run a scenario in closed loop",
+                       description="Run a scenario in closed loop; write scenario.toml, "
+                       "steps.jsonl, trajectories.npz, summary.json and the plots.")
+    p.add_argument("scenario", help="built-in name (see 'ltv-mpc scenarios') or TOML file")
+    p.add_argument("--solver", help="QP solver, overriding the scenario's "
+                   "(e.g. osqp, clarabel, highs)")
+    p.add_argument("--terminal", choices=("ellipsoid", "polytope", "none"),
+                   help="terminal constraint, overriding the scenario's")
+    add_out(p, "runs/<name>-<time>/")
+    add_json(p, "the summary")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    add_quiet(p)
+
+
+def _own_files() -> tuple[str, ...]:
+    from sim.plots import FILES
+
+    return (*RUN_FILES, *FILES)
+
+
+def check(args: argparse.Namespace) -> None:
+    """Check the output locations before any work (and apply ``--force``)."""
+    if args.out is not None:
+        prepare_out_dir(args.out, force=args.force,
+                        own_files=_own_files() if args.force else ())
+    check_json_path(args.json_path, created=[args.out] if args.out is not None else [])
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the command; returns the exit code."""
+    check(args)
+    io = Output(args.json_path, quiet=args.quiet)
+    with io.working():
+        from sim.runner import default_out_dir
+        from sim.scenario import load_scenario
+
+        scenario = load_scenario(args.scenario)
+        out = args.out if args.out is not None else default_out_dir(scenario.name)
+        if args.out is None:
+            prepare_out_dir(out, force=False, own_files=())
+        summary = _run(args, io, scenario, out)
+        if summary is None or not summary["complete"]:
+            return 1
+        if not args.no_plots:
+            from sim.plots import plot_run
+
+            plot_run(out)
+    io.write_json(summary)
+    io.say(summary_line(summary, out))
+    for line in _warnings(summary):
+        io.warn(line)
+    return 0
+
+
+def _run(args: argparse.Namespace, io: Output, scenario: Any, out: Path) -> dict[str, Any] | None:
+    from ltv_mpc.errors import SimulationError
+    from sim.runner import run_scenario
+
+    progress = io.progress(scenario.name, unit="step", every_unit=False)
+    try:
+        result = run_scenario(scenario, solver=args.solver, terminal=args.terminal,
+                              out_dir=out, on_phase=progress.phase,
+                              on_step=lambda i: progress.update(i.k + 1, i.steps_total))
+    except SimulationError as exc:
+        progress.close()
+        io.error(f"run failed: {exc} ({saved(out)})")
+        return None
+    except KeyboardInterrupt as exc:
+        progress.close()
+        io.error(f"{describe(exc)} ({saved(out)})")
+        raise SystemExit(exit_code(exc)) from None
+    progress.close()
+    summary = result.summary
+    if not summary["complete"]:
+        io.write_json(summary)
+        io.error(f"run incomplete: {summary['incomplete_reason']} (summary in {out})")
+    return summary
+
+
+def saved(out: Path) -> str:
+    """What an interrupted or failed run left in ``out``, in words (never a claim that files
+    were saved when they were not)."""
+    try:
+        summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return "during set-up; nothing was saved"
+    steps = summary.get("steps", 0)
+    return f"{steps} completed steps and an incomplete summary are saved in {out}"
+
+
+def summary_line(s: dict[str, Any], out: Path) -> str:
+    """The human summary of a run: rounded, missing values in words."""
+    if s.get("rendezvous"):
+        rendezvous = f"rendezvous at {seconds(s['rendezvous_time'], '?')}"
+    else:
+        rendezvous = "no rendezvous"
+    offset = distance(s.get("landing_offset_xy"), "unknown offset")
+    if not s.get("touchdown"):
+        landing = "did not touch down"
+    elif s.get("landed"):
+        landing = (f"landed at {seconds(s['touchdown_time'], '?')}, {offset} from the "
+                   "platform centre")
+    else:
+        landing = (f"touched down off the platform at {seconds(s['touchdown_time'], '?')}, "
+                   f"{offset} from its centre")
+    return (f"{s['scenario']}: {rendezvous}; {landing}; {s['messages_sent']} messages "
+            f"(periodic baseline {s['messages_periodic']}); outputs in {out}")
+
+
+def _warnings(summary: dict[str, Any]) -> list[str]:
+    from sim.runner import deadline_warnings
+
+    return deadline_warnings(summary)
