@@ -117,6 +117,7 @@ def _error(message: str) -> int:
 
 
 def _delegate(command: str, rest: list[str]) -> int:
+    delegate.precheck(command, rest)
     try:
         run = delegate.load(command)
     except ImportError as exc:

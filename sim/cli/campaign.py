@@ -36,11 +36,13 @@ def add_parser(sub: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the command; returns the exit code."""
+    check_json_path(args.json_path, created=[args.out] if args.out is not None else [])
+    if args.out is not None and not args.force:  # checked before the library is imported
+        prepare_out_dir(args.out, force=False, own_files=())
     from sim.campaign import CAMPAIGN_FILES, CAMPAIGN_GLOBS, default_campaign_dir
 
     out = args.out if args.out is not None else default_campaign_dir(args.seed)
     prepare_out_dir(out, force=args.force, own_files=CAMPAIGN_FILES, own_globs=CAMPAIGN_GLOBS)
-    check_json_path(args.json_path, created=[out])
     io = Output(args.json_path, quiet=args.quiet)
     with io.working():
         from sim.campaign import CampaignConfig, make_executor, run_campaign

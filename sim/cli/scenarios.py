@@ -49,7 +49,7 @@ def builtin_descriptions() -> list[dict[str, str]]:
     """``[{"name": ..., "description": ...}]`` for every built-in, by name."""
     folder = resources.files("sim") / "scenarios"
     files = sorted((p for p in folder.iterdir() if p.name.endswith(".toml")),
-                   key=lambda p: p.name)
+                   key=lambda p: p.name[:-5])
     return [{"name": p.name[:-5], "description": description(p.read_text(encoding="utf-8"))}
             for p in files]
 

@@ -40,10 +40,10 @@ def _own_files() -> tuple[str, ...]:
 
 def check(args: argparse.Namespace) -> None:
     """Check the output locations before any work (and apply ``--force``)."""
-    if args.out is not None:
-        prepare_out_dir(args.out, force=args.force,
-                        own_files=_own_files() if args.force else ())
     check_json_path(args.json_path, created=[args.out] if args.out is not None else [])
+    if args.out is not None:
+        own = _own_files() if args.force else ()  # only --force needs the plot names
+        prepare_out_dir(args.out, force=args.force, own_files=own)
 
 
 def run(args: argparse.Namespace) -> int:
