@@ -206,10 +206,11 @@ def run_scenario(scenario: Scenario, *, solver: str | None = None, terminal: str
         loop.heartbeat = _Heartbeat(out / "summary.json", s.name, loop.n_steps)
         loop.heartbeat.beat(0)
         loop.writer = results.StepWriter(out / "steps.jsonl")
-    if on_phase is not None:
-        on_phase(f"running {loop.n_steps} steps of {s.dt:g} s")
-    bar = _progress_bar(loop.n_steps, s.name) if progress else None
+    bar = None
     try:
+        if on_phase is not None:
+            on_phase(f"running {loop.n_steps} steps of {s.dt:g} s")
+        bar = _progress_bar(loop.n_steps, s.name) if progress else None
         loop.run(on_step, bar)
     except BaseException as exc:
         loop.close(bar)
