@@ -218,7 +218,8 @@ def run_scenario(scenario: Scenario, *, solver: str | None = None, terminal: str
         summary, arrays = loop.finish(incomplete_reason=reason)
         if out is not None:
             _save(out, arrays, summary)
-        logger.error("%s: run stopped at step %d: %s", s.name, loop.k, reason)
+        # the caller gets the exception (the command line says it in one line): info only
+        logger.info("%s: run stopped at step %d: %s", s.name, loop.k, reason)
         raise
     loop.close(bar)
     summary, arrays = loop.finish(incomplete_reason=None if loop.n_steps else (

@@ -32,9 +32,13 @@ def _raise(signum: int, frame: FrameType | None) -> None:
 @contextlib.contextmanager
 def signals_as_interrupts() -> Iterator[None]:
     """While inside, SIGINT and SIGTERM raise :class:`Interrupted` (in the main thread only;
-    elsewhere this does nothing); the previous handlers come back afterwards."""
+    elsewhere this does nothing); the previous handlers come back afterwards. A signal the
+    process ignores (a background job's SIGINT, ``nohup``) stays ignored."""
+    previous = {}
     try:
-        previous = {s: signal.signal(s, _raise) for s in (signal.SIGINT, signal.SIGTERM)}
+        for s in (signal.SIGINT, signal.SIGTERM):
+            if signal.getsignal(s) is not signal.SIG_IGN:
+                previous[s] = signal.signal(s, _raise)
     except ValueError:  # not the main thread
         yield
         return

@@ -73,7 +73,7 @@ def test_non_finite_plant_state_is_a_clear_error_with_data_saved(tmp_path):
 def test_cli_reports_a_failed_run_in_one_line(tmp_path, capsys):
     _, path = _exploding(tmp_path)
     out = tmp_path / "cli"
-    assert main(["simulate", str(path), "--no-plots", "--out", str(out)]) == 1
+    assert main(["simulate", str(path), "--no-plots", "--quiet", "--out", str(out)]) == 1
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "non-finite" in err and "Traceback" not in err
     assert json.loads((out / "summary.json").read_text())["complete"] is False

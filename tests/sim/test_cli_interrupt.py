@@ -47,7 +47,7 @@ def _wait_for(condition, proc, timeout=180.0):
     while not condition():
         if proc.poll() is not None or time.monotonic() > deadline:
             proc.kill()
-            out, err = proc.communicate()
+            _, err = proc.communicate()
             pytest.fail(f"condition not reached (rc {proc.returncode}): {err[-2000:]}")
         time.sleep(0.05)
 
@@ -57,6 +57,7 @@ def _steps_written(out, n):
     return lambda: path.exists() and len(path.read_text().splitlines()) >= n
 
 
+@pytest.mark.slow  # a fresh process compiles the controllers (tens of seconds when loaded)
 def test_sigterm_from_outside_stops_a_run_and_saves_its_steps(tmp_path):
     proc, out = _start(tmp_path)
     _wait_for(_steps_written(out, 2), proc)
@@ -75,9 +76,20 @@ def test_sigterm_from_outside_stops_a_run_and_saves_its_steps(tmp_path):
     assert "Traceback" not in err
 
 
+@pytest.fixture
+def default_handlers():
+    """Python's own handlers (a background job inherits SIGINT ignored), restored after."""
+    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    yield
+    for s, handler in saved.items():
+        signal.signal(s, handler)
+
+
 @pytest.mark.parametrize(("sig", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_sigint_and_sigterm_in_the_loop_are_handled_alike(tmp_path, capfd, monkeypatch, sig,
-                                                          code):
+                                                          code, default_handlers):
     from sim.cli import main
 
     real = runner.plant_step
@@ -102,8 +114,10 @@ def test_sigint_and_sigterm_in_the_loop_are_handled_alike(tmp_path, capfd, monke
         f"ltv-mpc: interrupted by {name} (3 completed steps and an incomplete summary are "
         f"saved in {out})")
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
 
 
+@pytest.mark.slow
 def test_after_sigkill_load_run_reports_the_process_gone(tmp_path):
     proc, out = _start(tmp_path)
     _wait_for(_steps_written(out, 2), proc)
@@ -123,7 +137,8 @@ def test_after_sigkill_load_run_reports_the_process_gone(tmp_path):
     assert on_disk["incomplete_reason"] == "running"  # the file is left as it was
 
 
-def test_interrupted_during_set_up_claims_nothing_saved(tmp_path, capfd, monkeypatch):
+def test_interrupted_during_set_up_claims_nothing_saved(tmp_path, capfd, monkeypatch,
+                                                       default_handlers):
     from sim.cli import main
 
     def compiling(*args, **kwargs):
@@ -182,3 +197,13 @@ def test_a_zero_step_run_is_not_complete_with_reason_none(tmp_path):
     assert summary["complete"] is False and summary["steps"] == 0
     assert summary["incomplete_reason"].startswith("no steps: duration 0.04 s")
     assert "None" not in summary["failure_reason"]
+
+
+def test_an_ignored_signal_stays_ignored(default_handlers):
+    from sim.cli.interrupt import signals_as_interrupts
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    with signals_as_interrupts():
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+        assert signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
