@@ -62,8 +62,9 @@ def run(args: argparse.Namespace) -> int:
                                   on_row=on_row)
         except KeyboardInterrupt as exc:
             progress.close()
-            io.error(f"{describe(exc)} (the completed rows and an incomplete summary are "
-                     f"saved in {out})")
+            left = (f"the completed rows and an incomplete summary are saved in {out}"
+                    if (out / "summary.json").exists() else "nothing was saved")
+            io.error(f"{describe(exc)} ({left})")
             raise SystemExit(exit_code(exc)) from None
         progress.close()
     s = result.summary

@@ -59,13 +59,16 @@ def run(args: argparse.Namespace) -> int:
         if args.out is None:
             prepare_out_dir(out, force=False, own_files=())
         summary = _run(args, io, scenario, out)
-        if summary is None or not summary["complete"]:
-            return 1
-        if not args.no_plots:
+        if summary is not None and summary["complete"] and not args.no_plots:
             from sim.plots import plot_run
 
             plot_run(out)
+    if summary is None:
+        return 1
     io.write_json(summary)
+    if not summary["complete"]:  # no step to run
+        io.error(f"run incomplete: {summary['incomplete_reason']} (summary in {out})")
+        return 1
     io.say(summary_line(summary, out))
     for line in _warnings(summary):
         io.warn(line)
@@ -90,11 +93,7 @@ def _run(args: argparse.Namespace, io: Output, scenario: Any, out: Path) -> dict
         io.error(f"{describe(exc)} ({saved(out)})")
         raise SystemExit(exit_code(exc)) from None
     progress.close()
-    summary = result.summary
-    if not summary["complete"]:
-        io.write_json(summary)
-        io.error(f"run incomplete: {summary['incomplete_reason']} (summary in {out})")
-    return summary
+    return result.summary
 
 
 def saved(out: Path) -> str:

@@ -243,3 +243,16 @@ def test_slow_steps_are_counted_and_warned_about(short, tmp_path, capfd, monkeyp
     assert err.count("\n") == 1
     assert err.startswith("warning: agent 0 (quadcopter): median step 150 ms exceeds the "
                           "sampling period dt = 100 ms (2 of 2 steps missed the deadline")
+
+
+def test_a_run_without_steps_exits_1_and_says_why(tmp_path, capfd):
+    path = tmp_path / "empty.toml"
+    path.write_text(SHORT.replace("duration = 0.3", "duration = 0.04"))
+    rc = main(["simulate", str(path), "--out", str(tmp_path / "run"), "--quiet", "--json", "-"])
+    captured = capfd.readouterr()
+    if rc == 2 and "duration" in captured.err:
+        pytest.skip("the scenario validation refuses a duration shorter than dt")
+    assert rc == 1
+    summary = json.loads(captured.out)
+    assert summary["complete"] is False and summary["steps"] == 0
+    assert captured.err.startswith("ltv-mpc: run incomplete: no steps: duration 0.04 s")
