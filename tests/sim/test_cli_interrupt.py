@@ -2,6 +2,7 @@
 "process gone", torn step files, set-up interrupted without claiming saved files, zero steps."""
 
 import json
+import os
 import signal
 import socket
 import subprocess
@@ -36,8 +37,11 @@ def _start(tmp_path):
     path = tmp_path / "slow.toml"
     path.write_text(SCENARIO)
     out = tmp_path / "run"
+    # the kernels run as plain Python: what is tested does not depend on them, and a fresh
+    # process would otherwise spend most of its time compiling them
+    env = {**os.environ, "NUMBA_DISABLE_JIT": "1"}
     proc = subprocess.Popen([sys.executable, "-c", SLOW, "simulate", str(path),
-                             "--no-plots", "--out", str(out)],
+                             "--no-plots", "--out", str(out)], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     return proc, out
 
@@ -57,7 +61,7 @@ def _steps_written(out, n):
     return lambda: path.exists() and len(path.read_text().splitlines()) >= n
 
 
-@pytest.mark.slow  # a fresh process compiles the controllers (tens of seconds when loaded)
+@pytest.mark.slow
 def test_sigterm_from_outside_stops_a_run_and_saves_its_steps(tmp_path):
     proc, out = _start(tmp_path)
     _wait_for(_steps_written(out, 2), proc)
