@@ -149,7 +149,7 @@ def test_random_text_is_a_config_error_or_a_scenario(text):
 
 
 @settings(max_examples=60, deadline=None)
-@given(quad=st.tuples(st.floats(-50, 50), st.floats(-50, 50), st.floats(0, 50)),
+@given(quad=st.tuples(st.floats(-50, 50), st.floats(-50, 50), st.floats(0.06, 50)),
        boat=st.tuples(st.floats(-50, 50), st.floats(-50, 50)),
        loss=st.floats(0, 0.99), delay=st.integers(0, 5), resend=st.sampled_from(["none", "ack"]))
 def test_valid_scenarios_round_trip_through_toml(quad, boat, loss, delay, resend):

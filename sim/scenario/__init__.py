@@ -1,0 +1,137 @@
+"""Scenarios: frozen dataclasses (:mod:`.schema`), built-ins, and a strict TOML format (:mod:`.toml_io`).
+
+A scenario file::
+
+    name = "my-case"            # optional, default the file stem
+    description = "..."         # optional, one line (``ltv-mpc scenarios`` lists it)
+    duration = 30.0             # simulated time limit, s (a multiple of dt)
+    dt = 0.1                    # sampling period, s
+    horizon = 3.0               # prediction horizon T, s (a multiple of dt)
+    eta = 0.1                   # theta step, m
+    epsilon = 0.1               # rendezvous (m^2) and stopping (m) tolerance
+    terminal = "ellipsoid"      # "ellipsoid" | "polytope" | "none"
+    solver = "osqp"             # "osqp", "clarabel", or any qpsolvers name
+    mode = "sequential"         # or "parallel"
+    alpha_policy = "lemma2"     # "lemma2" | "capped" | "fixed"
+    platform_height = 0.0       # optional: Theta's plane (the deck) above the water z = 0, m
+    theta_box = [-50, 50, -50, 50]   # optional: Theta's xy box, m
+    platform_size = 1.0         # optional: side of the square platform, m
+    landing_tolerance = 0.05    # optional: touchdown height above the platform, m
+    integrator = "rk4"          # optional: "rk4" | "solve_ivp"
+    substeps = 10               # optional: RK4 substeps per period
+    [[agent]]                   # one table per agent: one lander and one platform
+    kind = "quadcopter"         # "quadcopter", "boat", or "package.module:ClassName"
+    position = [4.0, 2.0, 5.0]  # y_i(t0), m (a boat's z must be 0)
+    velocity = [0.0, 0.0, 0.0]  # optional, m/s
+    yaw = 0.0                   # optional, rad
+    weight = 0.6667             # c_i of eq. 11
+    Q = [30, 30, 6, 1, 1, 1, 1, 1, 1]   # optional diagonal, default the paper's
+    R = [1, 1, 1, 1]                     # optional diagonal, default the paper's
+    [agent.params]              # optional: fields of the vehicle's dataclass
+    v_max = 12.0
+    [[wind]]                    # optional, any number: constant acceleration over a window
+    agent = 0
+    start = 0.5
+    stop = 2.0
+    acceleration = [0.0, 8.0, 0.0]   # m/s^2
+    [[gust]]                    # optional, any number: seeded Gauss-Markov acceleration
+    agent = 0
+    start = 0.0
+    stop = 5.0
+    std = [1.0, 1.0, 0.0]       # m/s^2
+    tau = 1.0                   # s
+    seed = 0
+    [network]                   # optional: channel imperfections (default perfect)
+    delay_steps = 0
+    loss = 0.0
+    duplicate = 0.0
+    seed = 0
+    resend = "none"             # or "ack": versions, acknowledgements, resends (sim.channel)
+    resend_after = 3            # steps without every ack before a resend
+    [faults]                    # optional: injected QP failures (ltv_mpc.faults), per agent
+    every = 5                   # one solve in 5 fails
+    seed = 0                    # agent i uses seed + i
+    mode = "failed"             # "failed" | "max_iterations" | "infeasible" | "non_finite"
+
+Scenario files are data: they are parsed by :mod:`tomllib` and nothing in them is evaluated,
+except that a ``kind = "package.module:ClassName"`` imports that module (from the file's folder
+first, then :data:`sys.path`), as ``python`` would. ``name`` must be a plain file name
+(letters, digits, ``._-``), so that the default output folder ``runs/<name>-<time>/`` stays
+under ``runs/``.
+
+Shape: exactly one agent whose vehicle has role ``"lander"`` and one with role ``"platform"``
+(until fleets land). Initial states must be states the vehicle can take (its output
+``y = C x``, velocity on its disturbance channels, yaw on its heading) inside its constraints;
+the lander starts above the platform plane by more than ``landing_tolerance``.
+
+Limits, refused with a one-line error (constants in :mod:`sim.scenario.schema`):
+
+=========================================  ===================================================
+file                                       at most 1 MiB, UTF-8, TOML nesting within tomllib's
+                                           depth; at most 64 ``[[agent]]`` and 100
+                                           ``[[wind]]`` + ``[[gust]]`` tables
+``dt``                                     1e-3 to 1 s
+``horizon / dt``                           an integer from 3 to 200
+``duration / dt``                          an integer from 1 to 20,000 (not rounded)
+``substeps``                               1 to 100
+``eta``, ``epsilon``                       (0, 10]
+``platform_height``                        0 to 100 m
+``platform_size``                          (0, 20] m
+``landing_tolerance``                      (0, 1] m and below the lander's start height
+positions, ``theta_box``                   magnitude at most 10 km per component
+``yaw``                                    [-2 pi, 2 pi] rad
+``Q``, ``R`` entries                       1e-3 to 1e3, largest / smallest at most 1e4
+wind acceleration, gust std                norm at most 20 m/s^2 (about 2 g)
+gust windows                               3600 s in all; ``tau`` in (0, 1e4] s
+``faults.every``, ``network.delay_steps``  at most 1,000,000 (``resend_after`` too)
+seeds, integers                            64-bit (TOML)
+``[agent.params]`` numbers                 magnitude at most 1e6, then the vehicle's checks
+=========================================  ===================================================
+
+Unknown keys and wrong values raise :class:`ltv_mpc.ConfigError` with a one-line message that
+starts with the file, names the key path and quotes at most 40 characters of the value
+(``nominal.toml: agent[1].kind: got 'car', expected one of boat, quadcopter or
+'package.module:ClassName'``).
+"""
+
+from sim.scenario.schema import (
+    DEFAULT_Q,
+    DEFAULT_R,
+    MODES,
+    PAPER_WEIGHTS,
+    TERMINALS,
+    AgentSpec,
+    GustSpec,
+    Scenario,
+    WindSpec,
+    initial_state,
+)
+from sim.scenario.toml_io import (
+    builtin,
+    builtin_names,
+    dumps,
+    load_scenario,
+    loads,
+    read_scenario_text,
+    scenario_from_dict,
+)
+
+__all__ = [
+    "DEFAULT_Q",
+    "DEFAULT_R",
+    "MODES",
+    "PAPER_WEIGHTS",
+    "TERMINALS",
+    "AgentSpec",
+    "GustSpec",
+    "Scenario",
+    "WindSpec",
+    "builtin",
+    "builtin_names",
+    "dumps",
+    "initial_state",
+    "load_scenario",
+    "loads",
+    "read_scenario_text",
+    "scenario_from_dict",
+]
