@@ -102,7 +102,9 @@ def shown(value: Any) -> str:
         text = f"<{type(value).__name__}>"
     if len(text) <= SHOWN_CHARS:
         return text
-    size = f" ({len(value)} items)" if isinstance(value, list | str | dict) else ""
+    size = (f" ({len(value)} characters)" if isinstance(value, str)
+            else f" ({len(value)} items)" if isinstance(value, list | dict) and len(value) > 1
+            else "")
     return text[:SHOWN_CHARS - 3] + "..." + size
 
 
