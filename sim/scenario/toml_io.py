@@ -186,9 +186,10 @@ def loads(text: str, *, source: str = "<string>", default_name: str = "scenario"
         error (nesting too deep included) or an invalid entry, in one line that starts with
         ``source``.
     """
-    if len(text) > MAX_FILE_BYTES or len(text.encode("utf-8", "surrogatepass")) > MAX_FILE_BYTES:
-        raise ConfigError(f"{source}: a scenario of more than {MAX_FILE_BYTES:,} bytes, expected "
-                          "at most that")
+    size = len(text.encode("utf-8", "surrogatepass"))
+    if size > MAX_FILE_BYTES:
+        raise ConfigError(f"{source}: a scenario of {size:,} bytes, expected at most "
+                          f"{MAX_FILE_BYTES:,} (a scenario is a small TOML file)")
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

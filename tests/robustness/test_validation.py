@@ -162,3 +162,156 @@ def test_valid_scenarios_round_trip_through_toml(quad, boat, loss, delay, resend
         network=NetworkConfig(loss=loss, delay_steps=delay, resend=resend))
     back = loads(dumps(s))
     assert back == s and all(math.isfinite(v) for v in back.agents[0].position)
+
+
+# -- every class of bad input from the fuzzing report: a one-line error naming file and key --
+
+def _set(key, value):
+    """Replace the first line ``key = ...`` of the wind scenario."""
+    def edit(text):
+        lines = text.splitlines()
+        i = next(i for i, line in enumerate(lines) if line.startswith(f"{key} = "))
+        lines[i] = f"{key} = {value}"
+        return "\n".join(lines) + "\n"
+    return edit
+
+
+def _append(extra):
+    return lambda text: text + extra
+
+
+ISSUE_CASES = [
+    # tracebacks in the report
+    ("Q = 1e300", lambda t: t.replace("Q = [30.0", "Q = [1e300", 1), "agent[0].Q", "[0.001, 1000]"),
+    ("Q = 1e-300", lambda t: t.replace("Q = [30.0", "Q = [1e-300", 1), "agent[0].Q",
+     "[0.001, 1000]"),
+    ("R = 1e300", lambda t: t.replace("R = [1.0, 1.0, 1.0]", "R = [1e300, 1.0, 1.0]", 1),
+     "agent[1].R", "[0.001, 1000]"),
+    ("ill-conditioned", lambda t: t.replace("Q = [30.0", "Q = [900.0", 1).replace(
+        "R = [1.0, 1.0, 1.0, 1.0]", "R = [0.01, 1.0, 1.0, 1.0]", 1), "agent[0].Q",
+     "ratio of 10000"),
+    ("horizon = 1e9", _set("horizon", "1e9"), "horizon", "3 to 200 sampling periods"),
+    ("dt = 1e-300", _set("dt", "1e-300"), "dt", "[0.001, 1] s"),
+    ("substeps = 10**30", _set("substeps", "1" + "0" * 30), "substeps", "64-bit integer"),
+    ("substeps = 1e9", _set("substeps", "1000000000"), "substeps", "[1, 100]"),
+    ("duration = 0.01", _set("duration", "0.01"), "duration", "at least one sampling period"),
+    ("faults every = 10**30", _append("\n[faults]\nevery = 1" + "0" * 30 + "\n"), "faults.every",
+     "64-bit integer"),
+    ("faults every = 10**9", _append("\n[faults]\nevery = 1000000000\n"), "faults.every",
+     "[1, 1,000,000]"),
+    ("integer past the digit limit", _set("dt", "9" * 5000), "invalid TOML", "digits"),
+    # resources bounded up front
+    ("dt = 1e-9, horizon = 3e-8", lambda t: _set("horizon", "3e-8")(_set("dt", "1e-9")(t)), "dt",
+     "[0.001, 1] s"),
+    ("too many steps", _set("duration", "3000.0"), "duration", "at most 20,000 sampling periods"),
+    ("three agents", _append('\n[[agent]]\nkind = "boat"\nposition = [0.0, 0.0, 0.0]\n'
+                             "weight = 1.0\n"), "agent", "exactly one lander"),
+    ("platform alone", lambda t: t.replace('kind = "quadcopter"', 'kind = "boat"').replace(
+        "position = [4.0, 2.0, 5.0]", "position = [4.0, 2.0, 0.0]").replace(
+        "Q = [30.0, 30.0, 6.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]", "Q = [5.0, 5.0, 1.0, 1.0, 1.0, 1.0]"
+    ).replace("R = [1.0, 1.0, 1.0, 1.0]", "R = [1.0, 1.0, 1.0]").replace(
+        "acceleration = [0.0, 8.0, 0.0]", "acceleration = [0.0, 1.0, 0.0]"), "agent",
+     "exactly one lander"),
+    ("too many winds", _append("".join("\n[[wind]]\nagent = 0\nstart = 0.0\nstop = 1.0\n"
+                                       "acceleration = [0.0, 1.0, 0.0]\n" for _ in range(101))),
+     "wind", "at most 100"),
+    ("gust window too long", _append("\n[[gust]]\nagent = 0\nstart = 0.0\nstop = 1e9\n"
+                                     "std = [1.0, 1.0, 0.0]\n"), "gust[0].stop", "3600 s"),
+    # physically meaningless values
+    ("platform below the water", _set("platform_height", "-100.0"), "platform_height",
+     "[0, 100] m"),
+    ("landing tolerance above start", lambda t: _set("landing_tolerance", "0.8")(t).replace(
+        "position = [4.0, 2.0, 5.0]", "position = [4.0, 2.0, 0.5]"), "landing_tolerance",
+     "less than the start height of agent[0]"),
+    ("landing tolerance of 5 m", _set("landing_tolerance", "5.0"), "landing_tolerance",
+     "(0, 1] m"),
+    ("1 km platform", _set("platform_size", "1000.0"), "platform_size", "(0, 20] m"),
+    ("wind of 1e6", lambda t: t.replace("[0.0, 8.0, 0.0]", "[0.0, 1e6, 0.0]"),
+     "wind[0].acceleration", "at most 20 m/s^2"),
+    ("wind of 15 + 15", lambda t: t.replace("[0.0, 8.0, 0.0]", "[15.0, 15.0, 0.0]"),
+     "wind[0].acceleration", "norm of at most 20 m/s^2"),
+    ("yaw = 1e300", lambda t: t.replace("yaw = 0.0", "yaw = 1e300", 1), "agent[0].yaw",
+     "rad"),
+    ("dt = 3", _set("dt", "3.0"), "dt", "[0.001, 1] s"),
+    ("horizon of 2 steps", _set("horizon", "0.2"), "horizon", "3 to 200 sampling periods"),
+    ("eta = 1e300", _set("eta", "1e300"), "eta", "(0, 10] m"),
+    ("duration not a multiple", _set("duration", "30.05"), "duration",
+     "a positive multiple of dt = 0.1 s"),
+    ("wind on a boat's z", lambda t: t.replace("agent = 0", "agent = 1").replace(
+        "[0.0, 8.0, 0.0]", "[0.0, 1.0, 1.0]"), "wind[0].acceleration",
+     "zero components beyond the 2 velocity axes"),
+    ("wind stop = inf", _set("stop", "inf"), "wind[0].stop", "a finite time after start"),
+    ("bool for a number", _set("dt", "true"), "dt", "a number"),
+    ("10 MB of name", _set("name", '"' + "x" * 5000 + '"'), "name", "(5000 characters)"),
+]
+
+
+@pytest.mark.parametrize(("case", "edit", "key", "reason"), ISSUE_CASES,
+                         ids=[c[0] for c in ISSUE_CASES])
+def test_each_class_of_bad_input_is_refused_with_file_key_and_reason(case, edit, key, reason,
+                                                                     tmp_path):
+    from sim.scenario import load_scenario
+
+    path = tmp_path / "case.toml"
+    path.write_text(edit(BASE), encoding="utf-8")
+    with pytest.raises(ConfigError) as info:
+        load_scenario(path)
+    message = str(info.value)
+    assert message.startswith(f"{path}: {key}"), message
+    assert reason in message and "\n" not in message and len(message) <= 300, message
+
+
+def test_the_base_of_the_issue_cases_is_valid():
+    assert loads(BASE).name == "wind"  # each case above fails for its own edit only
+
+
+@pytest.mark.parametrize(("data", "needle"), [
+    (b"\xff\xfe" + BASE.encode(), "not UTF-8 text (byte 0xff at offset 0)"),
+    (BASE.encode("utf-16"), "not UTF-8 text"),
+    (BASE.replace("#", "# \xe9").encode("latin-1"), "not UTF-8 text (byte 0xe9"),
+    (("x = " + "[" * 100_000 + "]" * 100_000 + "\n").encode(), "nested too deeply"),
+    (b"# " + b"x" * (1 << 20), "expected at most 1,048,576"),
+])
+def test_file_level_problems_are_one_line_errors(data, needle, tmp_path):
+    from sim.scenario import load_scenario
+
+    path = tmp_path / "f.toml"
+    path.write_bytes(data)
+    with pytest.raises(ConfigError) as info:
+        load_scenario(path)
+    assert str(info.value).startswith(f"{path}: ") and needle in str(info.value)
+
+
+def test_a_directory_is_not_a_missing_file(tmp_path, capsys):
+    from sim.scenario import load_scenario
+
+    folder = tmp_path / "dir.toml"
+    folder.mkdir()
+    with pytest.raises(ConfigError, match="is a directory"):
+        load_scenario(folder)
+    assert main(["simulate", str(folder), "--no-plots"]) == 2
+    err = capsys.readouterr().err
+    assert "is a directory" in err and "not found" not in err and err.count("\n") == 1
+
+
+def test_many_agent_tables_are_refused_before_they_are_built():
+    one = '[[agent]]\nkind="boat"\nposition=[0.0,0.0,0.0]\nweight=1.0\n'
+    with pytest.raises(ConfigError, match=r"^big: agent: got '10000 tables', expected at most 64"):
+        loads(one * 10_000, source="big")
+
+
+def test_a_long_value_quoted_by_another_layer_is_abbreviated():
+    text = BASE + '\n[network]\nresend = "' + "y" * 150 + '"\n'
+    message = str(pytest.raises(ConfigError, loads, text, source="n.toml").value)
+    assert message.startswith("n.toml: network.resend: got 'yyy") and len(message) < 200
+    assert message.endswith("expected one of none, ack")
+
+
+def test_python_api_applies_the_same_limits():
+    s = builtin("wind")
+    for changes, key in (({"eta": 1e300}, "eta"), ({"dt": True}, "dt"),
+                         ({"duration": 0.01}, "duration"), ({"substeps": 10**30}, "substeps"),
+                         ({"agents": s.agents[:1]}, "agent"), ({"platform_height": -1.0},
+                                                               "platform_height")):
+        with pytest.raises(ConfigError, match=f"^{key}: "):
+            s.replace(**changes)
