@@ -45,11 +45,13 @@ def _shown(value: object) -> str:
 
 def _check_model_class(field: str, kind: str, obj: object) -> type[Model]:
     if not (isinstance(obj, type) and issubclass(obj, Model)) or obj is Model:
-        raise ConfigError(f"{field}: got {_shown(kind)}, which is {type(obj).__name__} "
-                          f"{_shown(obj)}, expected a subclass of ltv_mpc.models.Model")
+        raise ConfigError(f"{field}: got {_shown(kind)}, expected a subclass of "
+                          f"ltv_mpc.models.Model (it names a {type(obj).__name__}: "
+                          f"{_shown(obj)})")
     if inspect.isabstract(obj):
-        raise ConfigError(f"{field}: got {_shown(kind)}, an abstract class (missing "
-                          f"{', '.join(sorted(obj.__abstractmethods__))}), expected a vehicle")
+        missing = ", ".join(sorted(getattr(obj, "__abstractmethods__", ())))
+        raise ConfigError(f"{field}: got {_shown(kind)}, expected a vehicle class that "
+                          f"implements every member (abstract: {missing})")
     return obj
 
 

@@ -1,4 +1,4 @@
-"""Scenarios: frozen dataclasses (:mod:`.schema`), built-ins, and a strict TOML format (:mod:`.toml_io`).
+"""Scenarios: dataclasses (:mod:`.schema`), built-ins and a strict TOML format (:mod:`.toml_io`).
 
 A scenario file::
 

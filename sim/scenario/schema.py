@@ -311,7 +311,7 @@ def _param_error(cls: type[Model], params: Mapping[str, Any], exc: Exception) ->
     """A vehicle's own error on its parameters, re-addressed to ``params.<key>``."""
     text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
     for key in params:
-        for prefix in (f"{cls.__name__}.{key}:", f"{key}:"):
+        for prefix in (*(f"{base.__name__}.{key}:" for base in cls.__mro__), f"{key}:"):
             if text.startswith(prefix):
                 return ConfigError(f"params.{key}:{text[len(prefix):]}")
     return ConfigError(f"params: {cls.__name__} refused its parameters: {text[:120]}")

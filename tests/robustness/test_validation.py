@@ -302,7 +302,9 @@ def test_many_agent_tables_are_refused_before_they_are_built():
 
 def test_a_long_value_quoted_by_another_layer_is_abbreviated():
     text = BASE + '\n[network]\nresend = "' + "y" * 150 + '"\n'
-    message = str(pytest.raises(ConfigError, loads, text, source="n.toml").value)
+    with pytest.raises(ConfigError) as info:
+        loads(text, source="n.toml")
+    message = str(info.value)
     assert message.startswith("n.toml: network.resend: got 'yyy") and len(message) < 200
     assert message.endswith("expected one of none, ack")
 
