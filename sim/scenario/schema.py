@@ -25,6 +25,7 @@ from ltv_mpc.models.base import FloatArray, Model
 from ltv_mpc.models.boat import Boat
 from ltv_mpc.models.quadcopter import Quadcopter
 from ltv_mpc.models.registry import vehicle_class
+from ltv_mpc.solvers.base import known_backends
 from sim.channel import NetworkConfig
 from sim.rendezvous import ALPHA_POLICIES
 
@@ -411,8 +412,6 @@ def _validate_texts(s: Scenario) -> None:
                          ("alpha_policy", ALPHA_POLICIES), ("integrator", INTEGRATORS)):
         if getattr(s, key) not in allowed:
             raise fail(key, getattr(s, key), f"one of {', '.join(allowed)}")
-    from ltv_mpc.solvers.base import known_backends
-
     if not isinstance(s.solver, str) or s.solver not in known_backends():
         raise fail("solver", s.solver, f"one of {', '.join(known_backends())}")
 

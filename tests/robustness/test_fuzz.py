@@ -11,6 +11,7 @@ summary, or exit 2 with one line on stderr.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import random
@@ -45,12 +46,16 @@ _NUMBER = re.compile(r"-?\d+(\.\d+)?(e-?\d+)?")
 
 
 def _bases() -> list[str]:
-    """The built-ins, shortened to 1 s, and one with every optional table."""
+    """The built-ins, shortened to 1 s, one with every optional table, one with params."""
     texts = [dumps(builtin(name).replace(duration=1.0)) for name in builtin_names()]
     full = builtin("nominal").replace(
         duration=1.0, gusts=(GustSpec(agent=1, start=0.0, stop=1.0, std=(0.5, 0.5, 0.0)),),
         network=NetworkConfig(delay_steps=1, loss=0.1, resend="ack"))
     texts.append(dumps(full) + "\n[faults]\nevery = 5\nseed = 1\nmode = \"failed\"\n")
+    nominal = builtin("nominal")
+    quad = dataclasses.replace(nominal.agents[0], params={"v_max": 15.0, "dx": 0.2})
+    boat = dataclasses.replace(nominal.agents[1], params={"tau_x_max": 1.5})
+    texts.append(dumps(nominal.replace(duration=1.0, agents=(quad, boat))))
     return texts
 
 

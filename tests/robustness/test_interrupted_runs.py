@@ -8,8 +8,9 @@ import pytest
 from ltv_mpc import SimulationError
 from sim import runner
 from sim.cli import main
+from sim.disturbances import AgentDisturbance, Wind
 from sim.results import load_run
-from sim.scenario import WindSpec, builtin, dumps
+from sim.scenario import builtin, dumps
 
 pytestmark = pytest.mark.slow
 
@@ -51,16 +52,28 @@ def test_error_inside_an_agent_step_saves_the_steps_before(tmp_path, monkeypatch
     assert run.arrays["agent1_x"].shape == (4, 6) and np.all(np.isfinite(run.arrays["t"]))
 
 
-def _exploding(tmp_path):
-    wind = WindSpec(agent=0, start=0.3, stop=1.0, acceleration=(0.0, 1e308, 0.0))
-    s = builtin("nominal").replace(winds=(wind,))
+def _exploding(tmp_path, monkeypatch):
+    """A run whose plant diverges: a 1e308 m/s^2 wind on the quadcopter from 0.3 s.
+
+    Scenarios refuse such a wind (at most 20 m/s^2), so it is injected past the validation.
+    """
+    wind = Wind(start=0.3, stop=1.0, acceleration=(0.0, 1e308, 0.0))
+    real = runner.build_disturbances
+
+    def exploding(scenario, models):
+        out = real(scenario, models)
+        out[0] = AgentDisturbance(models[0].kind, models[0].nx, (wind,))
+        return out
+
+    monkeypatch.setattr(runner, "build_disturbances", exploding)
+    s = builtin("nominal")
     path = tmp_path / "explode.toml"
     path.write_text(dumps(s))
     return s, path
 
 
-def test_non_finite_plant_state_is_a_clear_error_with_data_saved(tmp_path):
-    s, _ = _exploding(tmp_path)
+def test_non_finite_plant_state_is_a_clear_error_with_data_saved(tmp_path, monkeypatch):
+    s, _ = _exploding(tmp_path, monkeypatch)
     with pytest.raises(SimulationError, match="non-finite state"):
         runner.run_scenario(s, out_dir=tmp_path / "run")
     run = load_run(tmp_path / "run")
@@ -70,8 +83,8 @@ def test_non_finite_plant_state_is_a_clear_error_with_data_saved(tmp_path):
     assert np.all(np.isfinite(x[:-1])) and np.all(np.isnan(x[-1]))
 
 
-def test_cli_reports_a_failed_run_in_one_line(tmp_path, capsys):
-    _, path = _exploding(tmp_path)
+def test_cli_reports_a_failed_run_in_one_line(tmp_path, capsys, monkeypatch):
+    _, path = _exploding(tmp_path, monkeypatch)
     out = tmp_path / "cli"
     assert main(["simulate", str(path), "--no-plots", "--out", str(out)]) == 1
     err = capsys.readouterr().err
