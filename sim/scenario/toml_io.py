@@ -218,12 +218,15 @@ def read_scenario_text(path: Path) -> str:
         raise ConfigError(f"{path}: is a directory, expected a scenario TOML file")
     if not path.exists():
         raise FileNotFoundError(f"scenario file not found: {path}")
+    if not path.is_file():
+        raise ConfigError(f"{path}: not a regular file, expected a scenario TOML file")
     try:
         size = path.stat().st_size
-        if size > MAX_FILE_BYTES:
-            raise ConfigError(f"{path}: a file of {size:,} bytes, expected at most "
-                              f"{MAX_FILE_BYTES:,} (a scenario is a small TOML file)")
-        raw = path.read_bytes()
+        with path.open("rb") as stream:  # never more than the limit, whatever stat said
+            raw = stream.read(MAX_FILE_BYTES + 1)
+        if max(size, len(raw)) > MAX_FILE_BYTES:
+            raise ConfigError(f"{path}: a file of {max(size, len(raw)):,} bytes, expected at "
+                              f"most {MAX_FILE_BYTES:,} (a scenario is a small TOML file)")
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read: {exc.strerror or type(exc).__name__}") from None
     try:

@@ -294,6 +294,13 @@ def test_a_directory_is_not_a_missing_file(tmp_path, capsys):
     assert "is a directory" in err and "not found" not in err and err.count("\n") == 1
 
 
+def test_a_device_is_not_read(tmp_path):
+    from sim.scenario import load_scenario
+
+    with pytest.raises(ConfigError, match=r"^/dev/zero: not a regular file"):
+        load_scenario("/dev/zero")
+
+
 def test_many_agent_tables_are_refused_before_they_are_built():
     one = '[[agent]]\nkind="boat"\nposition=[0.0,0.0,0.0]\nweight=1.0\n'
     with pytest.raises(ConfigError, match=r"^big: agent: got '10000 tables', expected at most 64"):
