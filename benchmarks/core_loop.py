@@ -41,9 +41,12 @@ from ltv_mpc.discretize import rollout
 from ltv_mpc.errors import bad_value
 from ltv_mpc.solvers import make_backend, model_settings
 
-WEIGHTS = {"quadcopter": ([30, 30, 6, 1, 1, 1, 1, 1, 1], [1, 1, 1, 1]),
-           "boat": ([5, 5, 1, 1, 1, 1], [1, 1, 1])}
-STARTS = {"quadcopter": [4.0, 2.0, 5.0], "boat": [-3.0, -1.5]}
+#: The paper's two vehicles, named by their classes (a vehicle is a plug-in).
+QUAD, BOAT = Quadcopter.kind, Boat.kind
+
+WEIGHTS = {QUAD: ([30, 30, 6, 1, 1, 1, 1, 1, 1], [1, 1, 1, 1]),
+           BOAT: ([5, 5, 1, 1, 1, 1], [1, 1, 1])}
+STARTS = {QUAD: [4.0, 2.0, 5.0], BOAT: [-3.0, -1.5]}
 THETA = np.zeros(3)
 REACHED_M = 0.1
 PHASES = ("linearize", "assemble", "solve", "step", "in_solver")
@@ -197,7 +200,7 @@ def main(argv: list[str] | None = None) -> int:
     with pinned_threads(1):  # BLAS and OpenMP on one thread, as in `ltv-mpc bench`
         records = run_interleaved([Quadcopter(), Boat()], args.backends.split(","), args.steps,
                                   args.repeats)
-    for r in sorted(records, key=lambda rec: rec["agent"] != "quadcopter"):
+    for r in sorted(records, key=lambda rec: rec["agent"] != QUAD):
         a = r["approach"]
         mn = r.get("min_of_repeats", {}).get("step", {})
         nan = float("nan")
@@ -219,20 +222,20 @@ def main(argv: list[str] | None = None) -> int:
                 return float("nan")
             return float((r["approach"] if approach else r)[phase]["median"])
 
-        if ("quadcopter", "osqp") in by and ("quadcopter", "osqp_fresh") in by:
-            loop = med("quadcopter", "osqp_fresh", False) / med("quadcopter", "osqp", False)
-            appr = med("quadcopter", "osqp_fresh", True) / med("quadcopter", "osqp", True)
+        if (QUAD, "osqp") in by and (QUAD, "osqp_fresh") in by:
+            loop = med(QUAD, "osqp_fresh", False) / med(QUAD, "osqp", False)
+            appr = med(QUAD, "osqp_fresh", True) / med(QUAD, "osqp", True)
             print(f"[{title}] osqp warm vs set-up-every-step (quadcopter): {loop:.2f}x over the "
                   f"loop, {appr:.2f}x over the approach")
         for label in ("osqp", "osqp@generic"):
-            if ("boat", label) not in by or ("quadcopter", label) not in by:
+            if (BOAT, label) not in by or (QUAD, label) not in by:
                 continue
-            loop = med("boat", label, False) / med("quadcopter", label, False)
-            appr = med("boat", label, True) / med("quadcopter", label, True)
+            loop = med(BOAT, label, False) / med(QUAD, label, False)
+            appr = med(BOAT, label, True) / med(QUAD, label, True)
             print(f"[{title}] boat step / quadcopter step ({label}): {loop:.2f} over the "
                   f"loop, {appr:.2f} over the approach")
-            inside = (med("boat", label, False, phase="in_solver")
-                      / med("quadcopter", label, False, phase="in_solver"))
+            inside = (med(BOAT, label, False, phase="in_solver")
+                      / med(QUAD, label, False, phase="in_solver"))
             print(f"[{title}] boat / quadcopter time inside OSQP ({label}; its own timer: "
                   f"update, refactorization and solve): {inside:.2f} over the loop")
     if args.json:

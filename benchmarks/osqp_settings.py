@@ -45,6 +45,9 @@ from ltv_mpc.discretize import rollout
 from ltv_mpc.models import Boat, Quadcopter
 from ltv_mpc.solvers import model_settings
 
+#: The paper's two vehicles, named by their classes (a vehicle is a plug-in).
+QUAD, BOAT = Quadcopter.kind, Boat.kind
+
 
 def _lockstep(mpcs: list[MPC], x0: np.ndarray, theta: np.ndarray,
               steps: int) -> list[dict[str, Any]]:
@@ -82,10 +85,10 @@ def _lockstep(mpcs: list[MPC], x0: np.ndarray, theta: np.ndarray,
     return out
 
 
-AGENTS = ("quadcopter", "boat")
+AGENTS = (QUAD, BOAT)
 
 
-def loops(agent: str = "quadcopter") -> list[tuple[str, Any, np.ndarray, np.ndarray, int, Any]]:
+def loops(agent: str = QUAD) -> list[tuple[str, Any, np.ndarray, np.ndarray, int, Any]]:
     """The two loops of vehicle ``agent``: (name, model, x0, theta, steps, (Q, R))."""
     from benchmarks import core_loop
     from sim.bench import bench
@@ -107,7 +110,7 @@ def loops(agent: str = "quadcopter") -> list[tuple[str, Any, np.ndarray, np.ndar
 #: the tool also runs ``wind`` with a gust on that vehicle instead, scaled to its authority:
 #: 1.5 m/s^2 lateral on the boat, whose lateral force is bounded by 1 m/s^2 (it must turn to
 #: hold its course).
-OWN_GUST = {"boat": (0.0, 1.5, 0.0)}
+OWN_GUST = {BOAT: (0.0, 1.5, 0.0)}
 
 
 def scenarios(agent: str) -> list[tuple[str, Any]]:
@@ -150,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("candidates", nargs="*", default=["{}"],
                         help='JSON objects of OSQP settings (an "options" key: MPCOptions)')
-    parser.add_argument("--agent", choices=AGENTS, default="quadcopter",
+    parser.add_argument("--agent", choices=AGENTS, default=QUAD,
                         help="the vehicle the candidates apply to (default: quadcopter)")
     parser.add_argument("--repeats", type=int, default=1)
     args = parser.parse_args(argv)

@@ -32,20 +32,16 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ltv_mpc import MPC, Boat, Model, Plan, Quadcopter
-from ltv_mpc.errors import bad_value
+from ltv_mpc import MPC, Model, Plan
 from ltv_mpc.models.base import FloatArray
+from ltv_mpc.models.registry import vehicle_class
 from sim.channel import Message
 from sim.rendezvous import ThetaSet, next_alpha, stopping_met, update_theta
 
 
 def make_model(kind: str) -> Model:
-    """The vehicle model of a kind, with its default parameters."""
-    if kind == "quadcopter":
-        return Quadcopter()
-    if kind == "boat":
-        return Boat()
-    raise bad_value("kind", kind, "one of boat, quadcopter")
+    """The vehicle model of a registered kind (or ``"module:Class"``), default parameters."""
+    return vehicle_class(kind)()
 
 
 def build_controller(model: Model, *, horizon: float, dt: float, Q: ArrayLike, R: ArrayLike,

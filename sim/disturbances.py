@@ -1,7 +1,8 @@
 """Additive disturbances ``w_i(t)`` of eq. 1, acting on the plant only.
 
-A disturbance is an acceleration (m/s^2) on an agent's velocity states: the quadcopter's
-``(vx, vy, vz)`` (indices 3, 4, 5), the boat's ``(vx, vy)`` (indices 3, 4). Each term is a pure
+A disturbance is an acceleration (m/s^2) on an agent's velocity states, the model's
+``disturbance_channels`` (world x, y and, where the vehicle has it, z; e.g. the quadcopter's
+``(vx, vy, vz)``, the boat's ``(vx, vy)``). Each term is a pure
 function of time; :class:`AgentDisturbance` sums the terms of one agent and maps them into the
 state space, ``w(t)`` of shape (nx,).
 """
@@ -18,7 +19,6 @@ from ltv_mpc.errors import bad_value
 from ltv_mpc.models.base import FloatArray
 
 #: Velocity state indices per model kind, in the order of an acceleration vector (x, y, z).
-VELOCITY_INDICES: dict[str, tuple[int, ...]] = {"quadcopter": (3, 4, 5), "boat": (3, 4)}
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -115,15 +115,16 @@ class AgentDisturbance:
 
     Parameters
     ----------
-    kind
-        Model kind, selects the velocity states.
+    channels
+        State indices of the velocity the acceleration acts on, world x, y (and z), in that
+        order: the model's ``disturbance_channels``.
     nx
         Number of states of the model.
     terms
         Winds and gusts acting on the agent.
     """
 
-    kind: str
+    channels: tuple[int, ...]
     nx: int
     terms: tuple[Term, ...] = ()
 
@@ -134,7 +135,7 @@ class AgentDisturbance:
         if not self.terms:
             return w
         acc = sum((term(t) for term in self.terms), start=np.zeros((t.shape[0], 3)))
-        idx = VELOCITY_INDICES[self.kind]
+        idx = self.channels
         w[:, list(idx)] = acc[:, : len(idx)]
         return w
 

@@ -2,7 +2,7 @@
 
 Each sampling step ``t_k = k dt``:
 
-1. after the negotiation, each quadcopter's reference is the boat's measured platform position;
+1. after the negotiation, each lander's reference is the platform's measured deck position;
 2. the agents run steps (a)-(d) of Algorithm 1 (:meth:`sim.agent.Agent.step`):
 
    - ``mode = "sequential"`` (Remark 2, default): agents in index order; a message sent by agent
@@ -16,9 +16,11 @@ Each sampling step ``t_k = k dt``:
 3. rendezvous is reached when every agent meets its stopping condition at the same step; the
    negotiation then ends (no more updates or messages);
 4. each plant integrates over ``[t_k, t_{k+1})`` under its input and disturbance;
-5. touchdown: the first sample at which a quadcopter's height is within
-   ``landing_tolerance`` of the platform; it has landed if its xy lies on the platform (a square
-   of side ``platform_size`` centred on the first boat, rotated by the boat's heading). The run
+5. touchdown: the first sample at which a lander's height is within
+   ``landing_tolerance`` of the deck plane; it has landed if its xy lies on the deck (a square
+   of side ``platform_size`` centred on the platform, rotated by the platform's heading
+   ``x[heading_index]``, if it has one). Roles, positions and headings come from the models
+   (``role``, ``C``, ``heading_index``), never from their kind. The run
    ends at touchdown or at ``duration``.
 
 The periodic baseline (every agent broadcasts theta and its predicted outputs every step) is
@@ -42,7 +44,7 @@ import numpy as np
 from ltv_mpc.errors import bad_value
 from ltv_mpc.models.base import FloatArray, Model
 from sim import results
-from sim.agent import Agent, AgentReport, Observation, build_controller, make_model
+from sim.agent import Agent, AgentReport, Observation, build_controller
 from sim.channel import Channel, Message, PeriodicBaseline
 from sim.disturbances import AgentDisturbance, Gust, Term, Wind
 from sim.faults import inject_faults
@@ -98,7 +100,7 @@ def build_disturbances(scenario: Scenario, models: list[Model]) -> list[AgentDis
     for g in scenario.gusts:
         terms[g.agent].append(Gust(start=g.start, stop=g.stop, std=g.std, tau=g.tau,
                                    seed=g.seed))
-    return [AgentDisturbance(m.kind, m.nx, tuple(t)) for m, t in zip(models, terms,
+    return [AgentDisturbance(m.disturbance_channels, m.nx, tuple(t)) for m, t in zip(models, terms,
                                                                       strict=True)]
 
 
@@ -179,7 +181,7 @@ def run_scenario(scenario: Scenario, *, solver: str | None = None, terminal: str
     s = scenario
     if on_phase is not None:
         on_phase("setting up the controllers (compiles on first use)")
-    models = [make_model(a.kind) for a in s.agents]
+    models = [a.model() for a in s.agents]
     theta_set = ThetaSet(platform_height=s.platform_height, box=s.theta_box)
     states = [initial_state(m, a) for m, a in zip(models, s.agents, strict=True)]
     theta0 = initial_theta([m.C @ x for m, x in zip(models, states, strict=True)],
@@ -289,8 +291,8 @@ class _Loop:
         self.theta0, self.channel = theta0, channel
         self.disturbances = build_disturbances(s, models)
         self.min_delay = 0 if s.mode == "sequential" else 1
-        self.boats = [i for i, m in enumerate(models) if m.kind == "boat"]
-        self.quads = [i for i, m in enumerate(models) if m.kind == "quadcopter"]
+        self.platforms = [i for i, m in enumerate(models) if m.role == "platform"]
+        self.landers = [i for i, m in enumerate(models) if m.role == "lander"]
         self.n_steps = round(s.duration / s.dt)
         self.writer: results.StepWriter | None = None
         self.heartbeat: _Heartbeat | None = None
@@ -314,7 +316,7 @@ class _Loop:
                 bar.update(1)
             if self.heartbeat is not None:
                 self.heartbeat.beat(k + 1)
-            self.touchdown = _touchdown(s, self.models, self.states, self.quads, self.boats,
+            self.touchdown = _touchdown(s, self.models, self.states, self.landers, self.platforms,
                                         round((k + 1) * s.dt, 9))
             if self.touchdown is not None:
                 break
@@ -323,11 +325,12 @@ class _Loop:
         """One sampling step: agents, rendezvous check, records, plants."""
         s, agents = self.s, self.agents
         target = None
-        if not self.negotiating and self.boats:
-            b = self.states[self.boats[0]]
-            target = np.array([b[0], b[1], s.platform_height])
+        if not self.negotiating and self.platforms:
+            p = self.platforms[0]
+            xy = (self.models[p].C @ self.states[p])[:2]
+            target = np.array([xy[0], xy[1], s.platform_height])
         sent, reports, inputs = _agents_step(agents, self.channel, self.states, k, t, target,
-                                             self.quads, s.mode, self.min_delay)
+                                             self.landers, s.mode, self.min_delay)
         step_negotiating = self.negotiating
         self.disagreement.append(theta_disagreement(agents) if step_negotiating else 0.0)
         if self.negotiating:
@@ -386,7 +389,7 @@ class _Loop:
 
 
 def _agents_step(agents: list[Agent], channel: Channel, states: list[FloatArray], k: int,
-                 t: float, target: FloatArray | None, quads: list[int], mode: str,
+                 t: float, target: FloatArray | None, landers: list[int], mode: str,
                  min_delay: int) -> tuple[list[Message], list[AgentReport], list[FloatArray]]:
     sent: list[Message] = []
     inputs: list[FloatArray] = []
@@ -396,7 +399,7 @@ def _agents_step(agents: list[Agent], channel: Channel, states: list[FloatArray]
     for i, agent in enumerate(agents):
         inbox = inboxes[i] if inboxes is not None else channel.deliver(i, k)
         obs = Observation(step=k, t=t, x=states[i],
-                          landing_target=target if i in quads else None)
+                          landing_target=target if i in landers else None)
         u, outbox = agent.step(obs, inbox)
         for message in outbox:
             channel.send(message, min_delay=min_delay)
@@ -407,19 +410,23 @@ def _agents_step(agents: list[Agent], channel: Channel, states: list[FloatArray]
     return sent, reports, inputs
 
 
-def _touchdown(s: Scenario, models: list[Model], states: list[FloatArray], quads: list[int],
-               boats: list[int], t: float) -> dict[str, Any] | None:
-    for q in quads:
-        xq = states[q]
-        if xq[2] - s.platform_height > s.landing_tolerance:
+def _touchdown(s: Scenario, models: list[Model], states: list[FloatArray], landers: list[int],
+               platforms: list[int], t: float) -> dict[str, Any] | None:
+    """The first lander within ``landing_tolerance`` of the deck plane, and where it is."""
+    for q in landers:
+        yq = models[q].C @ states[q]
+        if yq[2] - s.platform_height > s.landing_tolerance:
             continue
-        if not boats:
+        if not platforms:
             return {"time": t, "agent": q, "landed": False, "offset_xy": None}
-        b = states[boats[0]]
-        offset = float(np.linalg.norm(xq[:2] - b[:2]))
-        landed = on_platform(xq[:2], b[:2], float(b[2]), s.platform_size)
+        b = platforms[0]
+        yb = models[b].C @ states[b]
+        h = models[b].heading_index
+        heading = float(states[b][h]) if h is not None else 0.0
+        offset = float(np.linalg.norm(yq[:2] - yb[:2]))
+        landed = on_platform(yq[:2], yb[:2], heading, s.platform_size)
         return {"time": t, "agent": q, "landed": landed, "offset_xy": offset,
-                "quad_xy": xq[:2].tolist(), "boat_xy": b[:2].tolist()}
+                "lander_xy": yq[:2].tolist(), "platform_xy": yb[:2].tolist()}
     return None
 
 

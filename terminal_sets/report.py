@@ -12,7 +12,7 @@ from typing import Any, NoReturn
 import numpy as np
 
 from ltv_mpc.errors import ConfigError
-from ltv_mpc.models import Boat, Model, Quadcopter
+from ltv_mpc.models import Boat, Model, Quadcopter, vehicle_class
 from ltv_mpc.models.base import FloatArray
 from terminal_sets.cache import to_json_dict
 from terminal_sets.compute import compute_terminal_ingredients
@@ -22,22 +22,28 @@ from terminal_sets.verify import SimulationReport, simulate_terminal_set
 
 PROG = "ltv-mpc terminal"
 #: ``alpha_bar`` reported in the paper's section 5.
-PAPER_ALPHA_BAR = {"quadcopter": 0.2064, "boat": 0.7129}
+PAPER_ALPHA_BAR: dict[type[Model], float] = {Quadcopter: 0.2064, Boat: 0.7129}
+#: The paper's weights ``(Q, R)`` of its two agents (section 5).
+PAPER_WEIGHTS: dict[type[Model], tuple[tuple[float, ...], tuple[float, ...]]] = {
+    Quadcopter: ((30.0, 30.0, 6.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0), (1.0, 1.0, 1.0, 1.0)),
+    Boat: ((5.0, 5.0, 1.0, 1.0, 1.0, 1.0), (1.0, 1.0, 1.0)),
+}
+#: The paper's agents, by kind.
+PAPER_KINDS = tuple(cls.kind for cls in PAPER_WEIGHTS)
 #: Update of the rendezvous point used for the Lemma 2 growth, m (``eta = 0.1`` times a unit
 #: direction).
 THETA_STEP = 0.1
 
 
 def paper_model(kind: str) -> Model:
-    """The default model of ``kind`` (``"quadcopter"`` or ``"boat"``)."""
-    return Quadcopter() if kind == "quadcopter" else Boat()
+    """The default model of ``kind``, one of :data:`PAPER_KINDS`."""
+    return vehicle_class(kind)()
 
 
 def paper_weights(kind: str) -> tuple[FloatArray, FloatArray]:
     """The paper's ``(Q, R)``: ``diag(30,30,6,1,...,1), I4`` and ``diag(5,5,1,1,1,1), I3``."""
-    if kind == "quadcopter":
-        return np.diag([30.0, 30.0, 6.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]), np.eye(4)
-    return np.diag([5.0, 5.0, 1.0, 1.0, 1.0, 1.0]), np.eye(3)
+    Q, R = PAPER_WEIGHTS[vehicle_class(kind)]
+    return np.diag(Q), np.diag(R)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -86,7 +92,7 @@ def agent_report(kind: str, *, kappa: float | None, kappa_fraction: float,
 def format_report(rep: AgentReport) -> str:
     """Human-readable block of one agent."""
     ing, model = rep.ingredients, rep.model
-    paper = PAPER_ALPHA_BAR[ing.kind]
+    paper = PAPER_ALPHA_BAR[vehicle_class(ing.kind)]
     radii = ", ".join(f"{k.split(':', 1)[1]} {v:.4g}" for k, v in ing.margins.items()
                       if k.startswith("radius:"))
     K_clean = np.where(np.abs(ing.K) < 5e-5, 0.0, ing.K)
@@ -118,7 +124,7 @@ def report_json(rep: AgentReport) -> dict[str, Any]:
     """JSON entry of one agent (the keys of :func:`terminal_sets.cache.to_json_dict` and more)."""
     data = to_json_dict(rep.ingredients)
     data["margins"].update({f"simulation:{k}": v for k, v in rep.check.worst_margins.items()})
-    data["paper_alpha_bar"] = PAPER_ALPHA_BAR[rep.ingredients.kind]
+    data["paper_alpha_bar"] = PAPER_ALPHA_BAR[vehicle_class(rep.ingredients.kind)]
     data["simulation_violations"] = rep.check.n_violations
     data["volume_ratio"] = rep.volume_ratio
     data["lemma2_growth"] = rep.lemma2_growth
@@ -138,7 +144,7 @@ def build_parser() -> argparse.ArgumentParser:
     """Parser of ``ltv-mpc terminal``."""
     parser = _Parser(prog=PROG, description="Terminal ingredients (K, P, kappa, r1, alpha_bar) "
                      "of the paper's agents, with the paper's weights, checked by simulation.")
-    parser.add_argument("--agent", choices=("quadcopter", "boat"),
+    parser.add_argument("--agent", choices=PAPER_KINDS,
                         help="only this agent (default: both)")
     group = parser.add_mutually_exclusive_group()
     group.add_argument("--kappa", type=float, help="decay rate, 1/s, in [0, kappa bound)")
@@ -185,7 +191,7 @@ def terminal_command(argv: list[str] | None = None) -> int:
     if problem is not None:
         print(f"{PROG}: error: {problem}", file=sys.stderr)
         return 2
-    kinds = [args.agent] if args.agent else ["quadcopter", "boat"]
+    kinds = [args.agent] if args.agent else list(PAPER_KINDS)
     reports: list[AgentReport] = []
     for kind in kinds:
         try:

@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from ltv_mpc.models import Quadcopter
 from ltv_mpc.models.base import FloatArray
 
 ANCHOR_N = 30
@@ -82,7 +83,7 @@ def lti_problem(scenario: Any) -> dict[str, Any]:
     from ltv_mpc.discretize import linearize
     from sim.bench.bench import single_agent_setups
 
-    setups = [s for s in single_agent_setups(scenario) if s.kind == "quadcopter"]
+    setups = [s for s in single_agent_setups(scenario) if isinstance(s.model, Quadcopter)]
     if not setups:
         raise ValueError("scenario: got no quadcopter, expected one for the anchor record")
     st = setups[0]
@@ -103,7 +104,6 @@ class OsqpLTI:
         import osqp
         import scipy.sparse as sp
 
-        from ltv_mpc.models import Quadcopter
         from ltv_mpc.solvers import model_settings
 
         A, B, Q, R = lti["A"], lti["B"], lti["Q"], lti["R"]

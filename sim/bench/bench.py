@@ -731,7 +731,7 @@ def _run_bench(cfg: BenchConfig, log: Any) -> dict[str, Any]:
     elif not ok:
         note = f"baselines skipped: {reason}"
     for setup in setups:
-        with_baselines = note is None and (setup.kind != "boat" or cfg.boat_baseline)
+        with_baselines = note is None and (setup.model.role != "platform" or cfg.boat_baseline)
         t0 = time.perf_counter()
         mine, theirs = single_agent_records(cfg, setup, baselines=with_baselines)
         records += mine
@@ -742,7 +742,7 @@ def _run_bench(cfg: BenchConfig, log: Any) -> dict[str, Any]:
         log(note)
     compare(records, baselines)
     scaling: list[dict[str, Any]] = []
-    quads = [st for st in setups if st.kind == "quadcopter"] or setups[:1]
+    quads = [st for st in setups if st.model.role == "lander"] or setups[:1]
     for setup in quads:
         scaling += scaling_rows(cfg, setup)
     anchor, e2e = _child_records(cfg, records, log)

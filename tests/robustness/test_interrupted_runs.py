@@ -62,7 +62,7 @@ def _exploding(tmp_path, monkeypatch):
 
     def exploding(scenario, models):
         out = real(scenario, models)
-        out[0] = AgentDisturbance(models[0].kind, models[0].nx, (wind,))
+        out[0] = AgentDisturbance(models[0].disturbance_channels, models[0].nx, (wind,))
         return out
 
     monkeypatch.setattr(runner, "build_disturbances", exploding)

@@ -47,7 +47,7 @@ def test_network_config_validation():
 
 
 def test_wind_window_acts_on_velocity_states():
-    d = AgentDisturbance("quadcopter", 9, (Wind(start=0.5, stop=2.0, acceleration=(0, 8, 0)),))
+    d = AgentDisturbance((3, 4, 5), 9, (Wind(start=0.5, stop=2.0, acceleration=(0, 8, 0)),))
     w = d([0.4, 0.5, 1.99, 2.0])
     np.testing.assert_array_equal(w[:, 4], [0, 8, 8, 0])
     assert np.count_nonzero(w) == 2
@@ -66,7 +66,7 @@ def test_rk4_plant_matches_solve_ivp(model):
     rng = np.random.default_rng(0)
     x = 0.1 * rng.standard_normal(model.nx)
     u = 0.5 * model.u_upper * rng.uniform(-1, 1, model.nu)
-    wind = AgentDisturbance(model.kind, model.nx,
+    wind = AgentDisturbance(model.disturbance_channels, model.nx,
                             (Wind(start=0.0, stop=1.0, acceleration=(1.0, -2.0, 0.0)),))
     a = plant_step(model, x, u, 0.0, 0.1, wind, substeps=10)
     b = plant_step(model, x, u, 0.0, 0.1, wind, integrator="solve_ivp")
@@ -79,6 +79,6 @@ def test_wind_changes_the_velocity_by_its_integral():
     u = np.zeros(4)
     calm = plant_step(q, x0, u, 0.0, 0.1)
     windy = plant_step(q, x0, u, 0.0, 0.1, AgentDisturbance(
-        "quadcopter", 9, (Wind(start=0.0, stop=1.0, acceleration=(0, 8, 0)),)))
+        q.disturbance_channels, 9, (Wind(start=0.0, stop=1.0, acceleration=(0, 8, 0)),)))
     # hover with linear drag 0.1 1/s: dv = 8 (1 - e^{-0.01}) / 0.1
     assert windy[4] - calm[4] == pytest.approx(80 * (1 - np.exp(-0.01)), rel=1e-9)
