@@ -39,7 +39,8 @@ def test_no_kind_literals_outside_vehicle_definitions() -> None:
 def test_the_literal_finder_sees_a_comparison(tmp_path: Path) -> None:
     pkg = tmp_path / "sim"
     pkg.mkdir()
-    (pkg / "x.py").write_text('"""Docstring naming "boat" is fine."""\nif kind == "boat":\n    pass\n')
+    source = '"""Docstring naming "boat" is fine."""\nif kind == "boat":\n    pass\n'
+    (pkg / "x.py").write_text(source)
     assert _tool().kind_literals(tmp_path) == [("sim/x.py", 2, '"boat"')]
 
 
