@@ -7,14 +7,22 @@ The discrete map is one classical Runge-Kutta step of length ``h`` under zero-or
     F(x, u) = x + \\tfrac{h}{6}(k_1 + 2 k_2 + 2 k_3 + k_4),
 
 and its sensitivities ``dF/dx``, ``dF/du`` are the exact Jacobians of that map (chain rule
-through the four stages), not a discretization of the continuous Jacobians. The kernels are
-compiled with numba (the model's own equations, see :mod:`ltv_mpc.models.base`), batched over the
-horizon, and are pure functions of their arguments.
+through the four stages), not a discretization of the continuous Jacobians.
+
+This module holds the project's one RK4 (``_rk4_into``): the MPC's rollouts and
+sensitivities, the simulated plant (:func:`rk4_substeps`, with an additive disturbance), the
+terminal-set verification (:func:`rk4_batch`, numpy on a batch) and the benchmark's baselines
+all step with it. The kernels are compiled with numba, the model's own equations bound into one
+generated module per vehicle class whose machine code numba caches on disk
+(:mod:`ltv_mpc.models.kernels`); they are batched over the horizon and are pure functions of
+their arguments.
 """
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Callable
+from types import ModuleType
 from typing import Any
 
 import numpy as np
@@ -23,6 +31,7 @@ from numpy.typing import NDArray
 
 from ltv_mpc.errors import DimensionError
 from ltv_mpc.models.base import FloatArray, Model
+from ltv_mpc.models.kernels import kernel_module
 
 #: Classical RK4 tableau: stage ``s`` is evaluated at ``x + C[s] h k_{s-1}`` and weighted by
 #: ``W[s] h / 6`` (``C[0]`` is unused: the first stage is at ``x``).
@@ -30,38 +39,59 @@ _RK4_C = (0.0, 0.5, 0.5, 1.0)
 _RK4_W = (1.0, 2.0, 2.0, 1.0)
 
 
-@njit(cache=False)
-def _rk4_into(rhs: Any, x: Any, u: Any, p: Any, h: float, out: Any, k: Any, xs: Any) -> None:
-    """One RK4 step into ``out``; ``k`` (nx,) and ``xs`` (nx,) are scratch."""
+@njit(inline="always")
+def _rk4_into(rhs: Any, x: Any, u: Any, p: Any, h: float, w: Any, disturbed: bool, out: Any,
+              k: Any, xs: Any) -> None:
+    """One RK4 step into ``out``: the one RK4 of the project (module doc).
+
+    With ``disturbed`` the constant ``w`` (nx,) is added to every stage's derivative
+    (``xdot = f(x, u) + w``); otherwise ``w`` is not read. ``k`` (nx,) and ``xs`` (nx,) are
+    scratch. Written index by index, so that its ``py_func`` also runs on numpy batches whose
+    last axis is the batch (:func:`rk4_batch`).
+    """
     nx = x.shape[0]
     for i in range(nx):
         out[i] = x[i]
         xs[i] = x[i]
     for s in range(4):
         rhs(xs, u, p, k)
-        w = _RK4_W[s] * h / 6.0
+        if disturbed:
+            for i in range(nx):
+                k[i] += w[i]
+        wt = _RK4_W[s] * h / 6.0
         c = _RK4_C[s + 1] * h if s < 3 else 0.0
         for i in range(nx):
-            out[i] += w * k[i]
+            out[i] += wt * k[i]
             xs[i] = x[i] + c * k[i]
 
 
-@njit(cache=False)
-def _rk4_step(rhs: Any, x: Any, u: Any, p: Any, h: float, out: Any) -> None:
-    _rk4_into(rhs, x, u, p, h, out, np.empty(x.shape[0]), np.empty(x.shape[0]))
-
-
-@njit(cache=False)
+@njit(inline="always")
 def _rollout(rhs: Any, x0: Any, U: Any, p: Any, h: float, X: Any) -> None:
     nx = x0.shape[0]
     k = np.empty(nx)
     xs = np.empty(nx)
     X[0, :] = x0
     for j in range(U.shape[0]):
-        _rk4_into(rhs, X[j], U[j], p, h, X[j + 1], k, xs)
+        _rk4_into(rhs, X[j], U[j], p, h, k, False, X[j + 1], k, xs)
 
 
-@njit(cache=False)
+@njit(inline="always")
+def _rk4_substeps(rhs: Any, x0: Any, u: Any, W: Any, disturbed: bool, p: Any, h: float,
+                  out: Any) -> None:
+    """``W.shape[0]`` RK4 steps of ``h`` from ``x0`` under ``u``, ``W[j]`` added over step j."""
+    nx = x0.shape[0]
+    x = x0.copy()
+    k = np.empty(nx)
+    xs = np.empty(nx)
+    for i in range(nx):
+        out[i] = x[i]
+    for j in range(W.shape[0]):
+        _rk4_into(rhs, x, u, p, h, W[j], disturbed, out, k, xs)
+        for i in range(nx):
+            x[i] = out[i]
+
+
+@njit(inline="always")
 def _stage_sens(jac: Any, xs: Any, u: Any, p: Any, c: float, dprev_x: Any, dprev_u: Any,
                 dk_x: Any, dk_u: Any, Jx: Any, Ju: Any) -> None:
     """dk/dx = Jx (I + c dprev_x), dk/du = Jx c dprev_u + Ju, Jacobians at (xs, u)."""
@@ -87,7 +117,7 @@ def _stage_sens(jac: Any, xs: Any, u: Any, p: Any, c: float, dprev_x: Any, dprev
                 dk_u[i, j] += a * dprev_u[m, j]
 
 
-@njit(cache=False)
+@njit(cache=True)
 def _accumulate(k: int, w: float, dkx: Any, dku: Any, Ad: Any, Bd: Any) -> None:
     """``Ad[k] += w dkx``, ``Bd[k] += w dku``."""
     nx = dkx.shape[0]
@@ -99,7 +129,7 @@ def _accumulate(k: int, w: float, dkx: Any, dku: Any, Ad: Any, Bd: Any) -> None:
             Bd[k, i, j] += w * dku[i, j]
 
 
-@njit(cache=False)
+@njit(inline="always")
 def _linearize(rhs: Any, jac: Any, X: Any, U: Any, p: Any, h: float,
                Ad: Any, Bd: Any, F: Any, roll: bool) -> None:
     """Sensitivities ``Ad, Bd`` and images ``F`` of the RK4 map along ``(X, U)``.
@@ -149,40 +179,49 @@ def _linearize(rhs: Any, jac: Any, X: Any, U: Any, p: Any, h: float,
                 X[k + 1, i] = F[k, i]
 
 
-_KERNELS: dict[type[Model], tuple[Callable[..., None], Callable[..., None],
-                                  Callable[..., None]]] = {}
+#: The kernels of one vehicle class, written into a generated module per class
+#: (:func:`ltv_mpc.models.kernels.kernel_module`) so that numba caches them on disk; ``rhs``
+#: and ``jac`` are the vehicle's equations.
+KERNEL_SOURCE = """
+from numba import njit
+
+from ltv_mpc.discretize import _linearize, _rk4_substeps, _rollout
+
+
+@njit(cache=True)
+def rollout(x0, U, p, h, X):
+    _rollout(rhs, x0, U, p, h, X)
+
+
+@njit(cache=True)
+def linearize(X, U, p, h, Ad, Bd, F):
+    _linearize(rhs, jac, X, U, p, h, Ad, Bd, F, False)
+
+
+@njit(cache=True)
+def rollout_linearize(x0, U, p, h, X, Ad, Bd, F):
+    for i in range(x0.shape[0]):
+        X[0, i] = x0[i]
+    _linearize(rhs, jac, X, U, p, h, Ad, Bd, F, True)
+
+
+@njit(cache=True)
+def rk4_substeps(x0, u, W, disturbed, p, h, out):
+    _rk4_substeps(rhs, x0, u, W, disturbed, p, h, out)
+"""
+
+
+def kernels(cls: type[Model]) -> ModuleType:
+    """The compiled kernels of ``cls``: ``rollout``, ``linearize``, ``rollout_linearize`` and
+    ``rk4_substeps`` (compiled once per machine, :mod:`ltv_mpc.models.kernels`)."""
+    return kernel_module(cls, "discretize", KERNEL_SOURCE, (sys.modules[__name__],))
 
 
 def _kernels(cls: type[Model]) -> tuple[Callable[..., None], Callable[..., None],
                                          Callable[..., None]]:
-    """Per-model kernels (rollout, linearize, both in one pass), the model's equations bound
-    at compile time.
-
-    Passing the model's compiled functions as arguments at every call would make numba type
-    them at every call (about 0.1 ms per MPC step); closures freeze them once per process.
-    """
-    if cls in _KERNELS:
-        return _KERNELS[cls]
-    rhs = cls.rhs_compiled
-    jac = cls.jac_compiled
-
-    @njit(cache=False)
-    def rollout_kernel(x0: Any, U: Any, p: Any, h: float, X: Any) -> None:
-        _rollout(rhs, x0, U, p, h, X)
-
-    @njit(cache=False)
-    def linearize_kernel(X: Any, U: Any, p: Any, h: float, Ad: Any, Bd: Any, F: Any) -> None:
-        _linearize(rhs, jac, X, U, p, h, Ad, Bd, F, False)
-
-    @njit(cache=False)
-    def rollout_linearize_kernel(x0: Any, U: Any, p: Any, h: float, X: Any, Ad: Any, Bd: Any,
-                                 F: Any) -> None:
-        for i in range(x0.shape[0]):
-            X[0, i] = x0[i]
-        _linearize(rhs, jac, X, U, p, h, Ad, Bd, F, True)
-
-    _KERNELS[cls] = (rollout_kernel, linearize_kernel, rollout_linearize_kernel)
-    return _KERNELS[cls]
+    """``(rollout, linearize, rollout_linearize)`` of :func:`kernels`."""
+    module = kernels(cls)
+    return module.rollout, module.linearize, module.rollout_linearize
 
 
 def _check(model: Model, name: str, a: FloatArray, width: int) -> FloatArray:
@@ -202,6 +241,81 @@ def rk4_step(model: Model, x: FloatArray, u: FloatArray, h: float) -> FloatArray
     """
     X = rollout(model, x, np.atleast_2d(u), h)
     return X[1]
+
+
+def rk4_substeps(model: Model, x: FloatArray, u: FloatArray, h: float, substeps: int,
+                 W: FloatArray | None = None) -> FloatArray:
+    """``substeps`` RK4 steps of ``h`` seconds under constant ``u``, with an additive disturbance.
+
+    Step ``j`` integrates ``xdot = f(x, u) + W[j]`` (the disturbance held over the step). Without
+    ``W`` the result equals ``rollout(model, x, [u] * substeps, h)[-1]`` to the last bit.
+
+    Parameters
+    ----------
+    model
+        The vehicle model.
+    x
+        Initial state, shape (nx,).
+    u
+        Input held over all steps, shape (nu,).
+    h
+        Step length, in seconds.
+    substeps
+        Number of steps, >= 1.
+    W
+        Disturbance per step, shape (substeps, nx), in the unit of ``xdot``; ``None`` for none.
+
+    Returns
+    -------
+    ndarray
+        The state after ``substeps * h`` seconds, shape (nx,).
+    """
+    x = np.ascontiguousarray(x, dtype=float)
+    u = np.ascontiguousarray(u, dtype=float)
+    if x.shape != (model.nx,) or u.shape != (model.nu,):
+        raise DimensionError(f"x, u: got shapes {x.shape}, {u.shape}, expected ({model.nx},), "
+                             f"({model.nu},)")
+    disturbed = W is not None
+    W = (np.zeros((substeps, model.nx)) if W is None
+         else np.ascontiguousarray(W, dtype=float))
+    if W.shape != (substeps, model.nx):
+        raise DimensionError(f"W: got shape {W.shape}, expected ({substeps}, {model.nx})")
+    out = np.empty(model.nx)
+    kernels(type(model)).rk4_substeps(x, u, W, disturbed, model.parameter_vector(), float(h),
+                                      out)
+    return out
+
+
+def rk4_batch(field: Callable[[FloatArray], FloatArray], X: FloatArray,
+              h: float) -> FloatArray:
+    """One RK4 step of ``xdot = field(x)`` for a batch of states, in numpy.
+
+    The same RK4 as the compiled kernels (the same operations in the same order), run on a
+    batch: for closed loops such as ``u = u_bar + K (x - x_bar)`` evaluated at every stage.
+
+    Parameters
+    ----------
+    field
+        Vector field on a batch, shape (n, nx) -> (n, nx).
+    X
+        States, shape (n, nx).
+    h
+        Step length, in seconds.
+
+    Returns
+    -------
+    ndarray
+        The states after ``h`` seconds, shape (n, nx).
+    """
+    Xt = np.array(X, dtype=float).T  # batch on the last axis, as the kernels index it
+
+    def rhs(xs: FloatArray, u: Any, p: Any, k: FloatArray) -> None:
+        k[...] = field(xs.T).T
+
+    out = np.empty_like(Xt)
+    _rk4_into.py_func(rhs, Xt, None, None, float(h), None, False, out, np.empty_like(Xt),
+                      np.empty_like(Xt))
+    return np.ascontiguousarray(out.T)
 
 
 def rollout(model: Model, x0: FloatArray, U: FloatArray, h: float,

@@ -8,7 +8,9 @@ Two integrators:
 
 ``"rk4"`` (default)
     ``substeps`` classical RK4 steps of ``dt / substeps`` with the model's compiled right-hand
-    side, the disturbance held over each substep. With ``substeps = 10`` a step costs about
+    side, the disturbance held over each substep: the project's one RK4
+    (:func:`ltv_mpc.discretize.rk4_substeps`), so without disturbance the plant and the MPC's
+    prediction model agree to the last bit. With ``substeps = 10`` a step costs about
     0.02-0.03 ms and agrees with ``solve_ivp`` to about 1e-7 m over a run (``nominal`` and
     ``wind`` inputs replayed, see docs/simulation.md).
 ``"solve_ivp"``
@@ -18,39 +20,14 @@ Two integrators:
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
-from numba import njit
-from scipy.integrate import solve_ivp
 
+from ltv_mpc.discretize import rk4_substeps
 from ltv_mpc.errors import SimulationError, bad_value
 from ltv_mpc.models.base import FloatArray, Model
 from sim.disturbances import AgentDisturbance
 
 INTEGRATORS = ("rk4", "solve_ivp")
-
-
-@njit(cache=False)
-def _rk4_disturbed(rhs: Any, x0: Any, u: Any, W: Any, p: Any, h: float, out: Any) -> None:
-    nx = x0.shape[0]
-    x = x0.copy()
-    k1 = np.empty(nx)
-    k2 = np.empty(nx)
-    k3 = np.empty(nx)
-    k4 = np.empty(nx)
-    for j in range(W.shape[0]):
-        w = W[j]
-        rhs(x, u, p, k1)
-        k1 += w
-        rhs(x + 0.5 * h * k1, u, p, k2)
-        k2 += w
-        rhs(x + 0.5 * h * k2, u, p, k3)
-        k3 += w
-        rhs(x + h * k3, u, p, k4)
-        k4 += w
-        x = x + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    out[:] = x
 
 
 def plant_step(model: Model, x: FloatArray, u: FloatArray, t: float, dt: float,
@@ -91,12 +68,9 @@ def plant_step(model: Model, x: FloatArray, u: FloatArray, t: float, dt: float,
     u = np.ascontiguousarray(u, dtype=float)
     if integrator == "rk4":
         h = dt / substeps
-        times = t + h * np.arange(substeps)
-        W = (disturbance(times) if disturbance is not None and disturbance.active
-             else np.zeros((substeps, model.nx)))
-        out = np.empty(model.nx)
-        _rk4_disturbed(type(model).rhs_compiled, x, u, np.ascontiguousarray(W),
-                       model.parameter_vector(), float(h), out)
+        W = (disturbance(t + h * np.arange(substeps))
+             if disturbance is not None and disturbance.active else None)
+        out = rk4_substeps(model, x, u, h, substeps, W)
     elif integrator == "solve_ivp":
         out = _solve_ivp_step(model, x, u, t, dt, disturbance)
     else:
@@ -108,6 +82,10 @@ def plant_step(model: Model, x: FloatArray, u: FloatArray, t: float, dt: float,
 
 def _solve_ivp_step(model: Model, x: FloatArray, u: FloatArray, t: float, dt: float,
                     disturbance: AgentDisturbance | None) -> FloatArray:
+    # imported here: scipy.integrate is the reference integrator only, and its import costs a
+    # noticeable part of every command's start-up
+    from scipy.integrate import solve_ivp
+
     def rhs(s: float, xs: FloatArray) -> FloatArray:
         xdot = model.f(xs, u)
         if disturbance is not None and disturbance.active:

@@ -17,13 +17,13 @@ P (A_K + kappa I))``, so the check needs only the ingredients.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.optimize
 from numpy.typing import NDArray
 
+from ltv_mpc.discretize import rk4_batch
 from ltv_mpc.errors import bad_value
 from ltv_mpc.models.base import FloatArray, Model
 from terminal_sets.alpha import VARIANTS, unit_ball_samples
@@ -91,15 +91,6 @@ def boundary_and_inner_points(P: FloatArray, alpha: float, n_points: int,
     """Seeded deviations ``d``, shape (n_points, nx): half on ``||d||_P = alpha``, half inside."""
     Z = unit_ball_samples(P.shape[0], n_points, seed + 1)
     return np.asarray(alpha * np.linalg.solve(whitening(P), Z.T).T, dtype=np.float64)
-
-
-def rk4_batch(rhs: Callable[[FloatArray], FloatArray], X: FloatArray, h: float) -> FloatArray:
-    """One classical RK4 step of ``xdot = rhs(x)`` for a batch ``X``, shape (n, nx)."""
-    k1 = rhs(X)
-    k2 = rhs(X + 0.5 * h * k1)
-    k3 = rhs(X + 0.5 * h * k2)
-    k4 = rhs(X + h * k3)
-    return X + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
 def _constraint_slacks(model: Model, X: FloatArray, U: FloatArray) -> dict[str, FloatArray]:

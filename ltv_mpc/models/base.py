@@ -1,32 +1,66 @@
-"""The model protocol shared by every vehicle.
+"""The vehicle base class: what a vehicle must define to plug into the MPC and the simulator.
 
-A model is a frozen dataclass of physical parameters with pure methods. Its equations are
-written once, index by index, in two plain functions of the module that defines it:
+A vehicle is a frozen, keyword-only dataclass of its physical parameters (the parameter
+dataclass *is* the model) that subclasses :class:`Model` and defines:
 
-``rhs(x, u, p, out)``
-    writes ``f(x, u)`` into ``out``;
-``jac(x, u, p, A, B)``
-    writes ``df/dx`` into ``A`` and ``df/du`` into ``B``.
+* its names: ``kind``, ``label``, ``state_names``, ``input_names``;
+* its ``role``: ``"lander"`` (descends onto a platform) or ``"platform"`` (carries a deck), its
+  ``disturbance_channels`` and, for a platform, its ``heading_index``;
+* its dynamics, written once, index by index, as two plain functions (usually of the module
+  that defines the class, set with ``staticmethod``):
 
-Written that way the same source runs compiled by numba on one state (the real-time loop) and
-as plain numpy on a batch whose *last* axis is the batch (the vectorized API below), so the
-equations exist in exactly one place.
+  ``rhs_kernel(x, u, p, out)``
+      writes ``f(x, u)`` into ``out``;
+  ``jac_kernel(x, u, p, A, B)``
+      writes the analytic ``df/dx`` into ``A`` and ``df/du`` into ``B`` (zeroed by the caller:
+      only non-zero entries need writing);
+
+  where ``p = parameter_vector()``. Written that way the same source runs compiled by numba on
+  one state (the real-time loop, :mod:`ltv_mpc.models.kernels` caches the machine code on disk)
+  and as plain numpy on a batch whose *last* axis is the batch (:meth:`Model.f`,
+  :meth:`Model.jacobians`), so the equations exist in exactly one place;
+* its maps: the output matrix ``C`` (``y = C x``, a position in space) and the steady-state maps
+  ``H_x``, ``H_u`` (``x_bar = H_x theta``, ``u_bar = H_u theta`` for a rendezvous point
+  ``theta``);
+* its bounds: boxes ``x_lower``, ``x_upper``, ``u_lower``, ``u_upper`` and, optionally,
+  Euclidean-norm bounds ``norm_constraints``.
+
+A subclass that misses one of the required members fails when the class is created, with a
+one-line :class:`~ltv_mpc.errors.ConfigError` naming the member; an intermediate class that
+leaves members to its own subclasses says so with ``class Base(Model, abstract=True)``.
 """
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any, ClassVar
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
-from ltv_mpc.errors import DimensionError, bad_value
+from ltv_mpc.errors import ConfigError, DimensionError, bad_value
 
 FloatArray = NDArray[np.float64]
 Kernel = Callable[..., None]
+
+#: The roles a vehicle can play in a rendezvous.
+ROLES = ("lander", "platform")
+
+#: Class attributes every concrete vehicle sets, with what is expected of each.
+REQUIRED_ATTRIBUTES: Mapping[str, str] = MappingProxyType({
+    "kind": "a non-empty str naming the vehicle",
+    "role": f"one of {', '.join(map(repr, ROLES))}",
+    "label": "a non-empty str for plots and tables",
+    "state_names": "a non-empty tuple of str",
+    "input_names": "a non-empty tuple of str",
+    "disturbance_channels": "a tuple of state indices",
+    "rhs_kernel": "a function rhs(x, u, p, out) writing f(x, u) into out",
+    "jac_kernel": "a function jac(x, u, p, A, B) writing df/dx, df/du into A, B",
+})
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -53,13 +87,12 @@ class NormConstraint:
 
 
 @dataclass(frozen=True, kw_only=True)
-class Model:
-    """Base of the vehicle models: ``xdot = f(x, u) + w``, ``y = C x``.
+class Model(ABC):
+    """Base class of the vehicles: ``xdot = f(x, u) + w``, ``y = C x`` (the module doc lists
+    what a subclass defines).
 
-    Subclasses set the class attributes below and the parameter fields. ``kind`` names the
-    vehicle; solver backends key their per-vehicle tuned settings on it
-    (:func:`ltv_mpc.solvers.vehicle_settings`), so a subclass that keeps ``kind = "boat"`` also
-    gets the boat's tuning, and a new kind gets the backend's generic defaults.
+    ``kind`` names the vehicle. ``solver_settings`` holds backend settings tuned for it; a
+    subclass inherits its parent's.
     """
 
     kind: ClassVar[str]
@@ -77,10 +110,24 @@ class Model:
     solver_settings: ClassVar[Mapping[str, Mapping[str, Any]]] = MappingProxyType({})
     state_names: ClassVar[tuple[str, ...]]
     input_names: ClassVar[tuple[str, ...]]
+    #: The equations as plain functions (module doc); numpy runs them on batches.
     rhs_kernel: ClassVar[Kernel]
     jac_kernel: ClassVar[Kernel]
+    #: The same functions as numba dispatchers, set at class creation (compiled on first call).
     rhs_compiled: ClassVar[Any]
     jac_compiled: ClassVar[Any]
+
+    def __init_subclass__(cls, *, abstract: bool = False, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if abstract:
+            return
+        _check_definition(cls)
+        # dispatchers are compiled lazily; the real-time kernels embed their own copy
+        # (ltv_mpc.models.kernels), so these serve direct calls only
+        if "rhs_compiled" not in cls.__dict__:
+            cls.rhs_compiled = njit(cls.rhs_kernel)
+        if "jac_compiled" not in cls.__dict__:
+            cls.jac_compiled = njit(cls.jac_kernel)
 
     # -- sizes -----------------------------------------------------------------------------
     @property
@@ -99,44 +146,45 @@ class Model:
         return 3
 
     # -- parameters and maps (overridden) ----------------------------------------------------
+    @abstractmethod
     def parameter_vector(self) -> FloatArray:
-        """Parameters packed for the compiled kernels, shape (n_params,)."""
-        raise NotImplementedError
+        """Parameters packed for the compiled kernels, shape (n_params,): the ``p`` of
+        ``rhs_kernel(x, u, p, out)``."""
 
     @property
+    @abstractmethod
     def C(self) -> FloatArray:
         """Output matrix, shape (3, nx): ``y = C x``."""
-        raise NotImplementedError
 
     @property
+    @abstractmethod
     def H_x(self) -> FloatArray:
         """Steady-state map, shape (nx, 3): ``x_bar = H_x theta``."""
-        raise NotImplementedError
 
     @property
+    @abstractmethod
     def H_u(self) -> FloatArray:
         """Steady-state map, shape (nu, 3): ``u_bar = H_u theta``."""
-        raise NotImplementedError
 
     @property
+    @abstractmethod
     def x_lower(self) -> FloatArray:
         """Lower state bounds, shape (nx,); ``-inf`` where unbounded."""
-        raise NotImplementedError
 
     @property
+    @abstractmethod
     def x_upper(self) -> FloatArray:
         """Upper state bounds, shape (nx,); ``+inf`` where unbounded."""
-        raise NotImplementedError
 
     @property
+    @abstractmethod
     def u_lower(self) -> FloatArray:
         """Lower input bounds, shape (nu,)."""
-        raise NotImplementedError
 
     @property
+    @abstractmethod
     def u_upper(self) -> FloatArray:
         """Upper input bounds, shape (nu,)."""
-        raise NotImplementedError
 
     @property
     def norm_constraints(self) -> tuple[NormConstraint, ...]:
@@ -205,3 +253,47 @@ class Model:
         xb = np.broadcast_to(xa, (*batch, self.nx)).reshape(-1, self.nx).T
         ub = np.broadcast_to(ua, (*batch, self.nu)).reshape(-1, self.nu).T
         return xb, ub, batch
+
+
+def _check_definition(cls: type[Model]) -> None:
+    """Raise a one-line :class:`ConfigError` naming the first missing or malformed member."""
+    name = cls.__qualname__
+    for member, expected in REQUIRED_ATTRIBUTES.items():
+        if not hasattr(cls, member):
+            raise ConfigError(f"{name}: missing required member {member!r}, expected {expected}")
+    for member in sorted(_ABSTRACT_MEMBERS):
+        attribute = getattr(cls, member, None)
+        if attribute is None or getattr(attribute, "__isabstractmethod__", False):
+            raise ConfigError(f"{name}: missing required member {member!r} "
+                              f"(see Model.{member})")
+
+    def bad(member: str, expected: str) -> ConfigError:
+        return bad_value(f"{name}.{member}", getattr(cls, member), expected)
+
+    for member in ("kind", "label"):
+        if not (isinstance(getattr(cls, member), str) and getattr(cls, member)):
+            raise bad(member, REQUIRED_ATTRIBUTES[member])
+    if cls.role not in ROLES:
+        raise bad("role", REQUIRED_ATTRIBUTES["role"])
+    for member in ("state_names", "input_names"):
+        names = getattr(cls, member)
+        if not (isinstance(names, tuple) and names and all(isinstance(n, str) for n in names)
+                and len(set(names)) == len(names)):
+            raise bad(member, "a non-empty tuple of distinct str")
+    nx = len(cls.state_names)
+    index = f"a state index in 0..{nx - 1}"
+    channels = cls.disturbance_channels
+    if not (isinstance(channels, tuple) and all(_is_index(i, nx) for i in channels)):
+        raise bad("disturbance_channels", f"a tuple of {index}")
+    if cls.heading_index is not None and not _is_index(cls.heading_index, nx):
+        raise bad("heading_index", f"None or {index}")
+    for member in ("rhs_kernel", "jac_kernel"):
+        if not callable(getattr(cls, member)):
+            raise bad(member, REQUIRED_ATTRIBUTES[member])
+
+
+def _is_index(i: object, n: int) -> bool:
+    return isinstance(i, int) and not isinstance(i, bool) and 0 <= i < n
+
+
+_ABSTRACT_MEMBERS = frozenset(Model.__abstractmethods__)

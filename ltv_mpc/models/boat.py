@@ -26,7 +26,6 @@ from types import MappingProxyType
 from typing import Any, ClassVar
 
 import numpy as np
-from numba import njit
 
 from ltv_mpc.errors import check_fields
 from ltv_mpc.models.base import FloatArray, Model, NormConstraint
@@ -97,8 +96,6 @@ class Boat(Model):
     input_names: ClassVar[tuple[str, ...]] = ("tau_x", "tau_y", "tau_omega")
     rhs_kernel = staticmethod(boat_rhs)
     jac_kernel = staticmethod(boat_jac)
-    rhs_compiled = njit(cache=True)(boat_rhs)
-    jac_compiled = njit(cache=True)(boat_jac)
 
     d: float = 0.1
     d_omega: float = 0.1

@@ -26,7 +26,6 @@ from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
-from numba import njit
 
 from ltv_mpc.errors import bad_value, check_fields
 from ltv_mpc.models.base import FloatArray, Model, NormConstraint
@@ -130,8 +129,6 @@ class Quadcopter(Model):
     input_names: ClassVar[tuple[str, ...]] = ("a_z", "phi_cmd", "theta_cmd", "psidot_cmd")
     rhs_kernel = staticmethod(quadcopter_rhs)
     jac_kernel = staticmethod(quadcopter_jac)
-    rhs_compiled = njit(cache=True)(quadcopter_rhs)
-    jac_compiled = njit(cache=True)(quadcopter_jac)
 
     g: float = 9.81
     tau_phi: float = 0.257

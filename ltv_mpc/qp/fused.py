@@ -21,6 +21,7 @@ are checked against the numpy reference path (:mod:`ltv_mpc.qp.assemble`,
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -28,8 +29,9 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from ltv_mpc.discretize import _kernels
+from ltv_mpc import discretize
 from ltv_mpc.models.base import FloatArray, Model
+from ltv_mpc.models.kernels import kernel_module
 from ltv_mpc.qp.layout import QPLayout
 
 
@@ -291,26 +293,30 @@ def terminal_check(z: Any, last_cols: Any, x_bar: Any, P: Any, d: Any) -> tuple[
     return acc, z[z.shape[0] - 1]
 
 
-_FUSED: dict[type[Model], tuple[Callable[..., None], Callable[..., None]]] = {}
+#: The read kernel of one vehicle class, written into a generated module per class
+#: (:func:`ltv_mpc.models.kernels.kernel_module`) so that numba caches it on disk; ``rhs`` is
+#: the vehicle's right-hand side.
+READ_KERNEL_SOURCE = """
+from numba import njit
+
+from ltv_mpc.discretize import _rollout
+from ltv_mpc.qp.fused import _summary, _unpack
+
+
+@njit(cache=True)
+def read_kernel(z, x_cols, u_cols, U_ref, u_lower, u_upper, u_range, x0, p, h, C, Q, R, Pt,
+                dt, x_bar, u_bar, X, U, X_nom, Y, Y_nom, out):
+    step = _unpack(z, x_cols, u_cols, U_ref, u_lower, u_upper, u_range, X, U)
+    _rollout(rhs, x0, U, p, h, X_nom)
+    _summary(z, C, Q, R, Pt, dt, x_bar, u_bar, X, U, X_nom, Y, Y_nom, step, out)
+"""
 
 
 def _fused(cls: type[Model]) -> tuple[Callable[..., None], Callable[..., None]]:
-    """Per-model compiled kernels, the model's equations bound once per process."""
-    if cls in _FUSED:
-        return _FUSED[cls]
-    rollout_kernel, _, reference_kernel = _kernels(cls)
-
-    @njit(cache=False)
-    def read_kernel(z: Any, x_cols: Any, u_cols: Any, U_ref: Any, u_lower: Any,
-                    u_upper: Any, u_range: Any, x0: Any, p: Any, h: float, C: Any, Q: Any,
-                    R: Any, Pt: Any, dt: float, x_bar: Any, u_bar: Any, X: Any, U: Any,
-                    X_nom: Any, Y: Any, Y_nom: Any, out: Any) -> None:
-        step = _unpack(z, x_cols, u_cols, U_ref, u_lower, u_upper, u_range, X, U)
-        rollout_kernel(x0, U, p, h, X_nom)
-        _summary(z, C, Q, R, Pt, dt, x_bar, u_bar, X, U, X_nom, Y, Y_nom, step, out)
-
-    _FUSED[cls] = (reference_kernel, read_kernel)
-    return _FUSED[cls]
+    """Per-model compiled kernels ``(reference, read)``, compiled once per machine."""
+    read = kernel_module(cls, "fused", READ_KERNEL_SOURCE,
+                         (sys.modules[__name__], sys.modules[discretize.__name__]))
+    return discretize.kernels(cls).rollout_linearize, read.read_kernel
 
 
 @dataclass(frozen=True, kw_only=True)
