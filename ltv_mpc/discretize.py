@@ -417,3 +417,81 @@ def sensitivity_pattern(model: Model, *, samples: int = 16,
     mask_B = (series @ Su) > 0
     mask_A = np.minimum(series + np.minimum(power @ Sx, 1), 1) > 0
     return mask_A, mask_B
+
+
+def unstabilizable_modes(A: FloatArray, B: FloatArray, *,
+                         tol: float = 1e-9) -> NDArray[np.complex128]:
+    """Eigenvalues of the modes of ``x+ = A x + B u`` that the inputs cannot reach and that do
+    not decay: empty exactly when the discrete-time pair is stabilizable.
+
+    Equivalent to the PBH test (``rank [lambda I - A, B] < n`` for some ``|lambda| >= 1``), but
+    computed through the Kalman decomposition, which stays reliable at the repeated eigenvalue
+    1 of chains of integrators (where computed eigenvalues, and so a PBH test at them, are off
+    by ``eps^(1/k)``): an orthonormal basis ``Q`` of the controllable subspace
+    ``span [B, A B, ..., A^(n-1) B]`` is built block by block, each block orthogonalised against
+    the previous ones; the uncontrollable part is ``A`` restricted to the orthogonal complement
+    ``Q_perp``, ``Q_perp^T A Q_perp``, and its eigenvalues of modulus ``>= 1 - tol`` are
+    returned. Marginal modes (``|lambda| = 1``, e.g. the lateral position of a unicycle at rest)
+    count as not stabilizable: no terminal ingredients exist for them.
+
+    Parameters
+    ----------
+    A, B
+        The discrete-time pair, shapes (nx, nx) and (nx, nu).
+    tol
+        Relative rank tolerance (singular values below ``tol * max(1, ||A||, ||B||)`` are zero)
+        and margin on the unit circle.
+
+    Returns
+    -------
+    ndarray
+        The offending eigenvalues, complex, shape (k,).
+    """
+    A = np.asarray(A, dtype=float)
+    B = np.asarray(B, dtype=float)
+    n = A.shape[0]
+    if A.shape != (n, n) or B.ndim != 2 or B.shape[0] != n:
+        raise DimensionError(f"A, B: got shapes {A.shape}, {B.shape}, expected (n, n), (n, m)")
+    threshold = tol * max(1.0, float(np.linalg.norm(A, 2)), float(np.linalg.norm(B, 2)))
+    basis = np.zeros((n, 0))
+    block = B
+    while basis.shape[1] < n:
+        for _ in range(2):  # twice is enough (Gram-Schmidt re-orthogonalisation)
+            block = block - basis @ (basis.T @ block)
+        left, sigma, _ = np.linalg.svd(block, full_matrices=False)
+        new = left[:, sigma > threshold]
+        if new.shape[1] == 0:
+            break
+        basis = np.hstack([basis, new])
+        block = A @ new
+    if basis.shape[1] >= n:
+        return np.empty(0, dtype=complex)
+    complement = np.linalg.svd(basis, full_matrices=True)[0][:, basis.shape[1]:]
+    lam = np.linalg.eigvals(complement.T @ A @ complement).astype(complex)
+    return lam[np.abs(lam) >= 1.0 - tol]
+
+
+def linearization_stabilizable(model: Model, x_bar: FloatArray, u_bar: FloatArray, dt: float,
+                               *, tol: float = 1e-9) -> bool:
+    """Whether the RK4 linearization of ``model`` at ``(x_bar, u_bar)`` is stabilizable.
+
+    The pair is the exact sensitivity ``(dF/dx, dF/du)`` of one RK4 step of ``dt`` seconds
+    (:func:`linearize`), the pair the MPC predicts with; the test is
+    :func:`unstabilizable_modes`. Terminal ingredients (an LQR gain, a Riccati or Lyapunov
+    weight) exist only when this is true.
+
+    Parameters
+    ----------
+    model
+        The vehicle model.
+    x_bar, u_bar
+        The steady state, shapes (nx,) and (nu,).
+    dt
+        Sampling period, in seconds.
+    tol
+        As in :func:`unstabilizable_modes`.
+    """
+    X = np.asarray(x_bar, dtype=float).reshape(1, -1)
+    U = np.asarray(u_bar, dtype=float).reshape(1, -1)
+    A, B, _ = linearize(model, X, U, dt)
+    return unstabilizable_modes(A[0], B[0], tol=tol).size == 0

@@ -135,6 +135,8 @@ def _key(cls: type[Model], source: str, depends: Sequence[ModuleType]) -> str:
         digest.update(part.encode())
         digest.update(b"\0")
     for obj in (*depends, cls.rhs_kernel, cls.jac_kernel):
+        name = getattr(obj, "__qualname__", getattr(obj, "__name__", ""))
+        digest.update(f"{getattr(obj, '__module__', '')}:{name}".encode())
         digest.update(_source_of(obj))
         digest.update(b"\0")
     return digest.hexdigest()[:16]
