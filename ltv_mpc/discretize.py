@@ -313,7 +313,8 @@ def rk4_batch(field: Callable[[FloatArray], FloatArray], X: FloatArray,
         k[...] = field(xs.T).T
 
     out = np.empty_like(Xt)
-    _rk4_into.py_func(rhs, Xt, None, None, float(h), None, False, out, np.empty_like(Xt),
+    step = getattr(_rk4_into, "py_func", _rk4_into)  # the plain function (also without JIT)
+    step(rhs, Xt, None, None, float(h), None, False, out, np.empty_like(Xt),
                       np.empty_like(Xt))
     return np.ascontiguousarray(out.T)
 

@@ -28,6 +28,39 @@ dataclass *is* the model) that subclasses :class:`Model` and defines:
 A subclass that misses one of the required members fails when the class is created, with a
 one-line :class:`~ltv_mpc.errors.ConfigError` naming the member; an intermediate class that
 leaves members to its own subclasses says so with ``class Base(Model, abstract=True)``.
+
+A planar double integrator (a point mass pushed by two forces), complete::
+
+    def rhs(x, u, p, out):
+        out[0] = x[2]
+        out[1] = x[3]
+        out[2] = u[0]
+        out[3] = u[1]
+
+    def jac(x, u, p, A, B):
+        A[0, 2] = A[1, 3] = 1.0
+        B[2, 0] = B[3, 1] = 1.0
+
+    @dataclass(frozen=True, kw_only=True)
+    class PointMass(Model):
+        kind = "point_mass"
+        role = "platform"
+        label = "point mass"
+        state_names = ("px", "py", "vx", "vy")
+        input_names = ("ax", "ay")
+        disturbance_channels = (2, 3)
+        rhs_kernel = staticmethod(rhs)
+        jac_kernel = staticmethod(jac)
+        a_max: float = 1.0  # a parameter, validated in __post_init__ as usual
+
+        def parameter_vector(self): return np.zeros(0)
+        C = property(lambda self: np.eye(3, 4) * [[1.0], [1.0], [0.0]])
+        H_x = property(lambda self: np.eye(4, 3) * [1.0, 1.0, 0.0])
+        H_u = property(lambda self: np.zeros((2, 3)))
+        x_lower = property(lambda self: np.full(4, -np.inf))
+        x_upper = property(lambda self: np.full(4, np.inf))
+        u_lower = property(lambda self: np.full(2, -self.a_max))
+        u_upper = property(lambda self: np.full(2, self.a_max))
 """
 
 from __future__ import annotations

@@ -305,3 +305,18 @@ def test_the_cache_key_follows_the_equations(tmp_path, monkeypatch):
     assert written and path.read_text() == text
     assert kernel_cache._publish(tmp_path / "k.py", "other\n") == (path, False)
     assert path.read_text() == text
+
+
+def test_the_documented_example_is_a_complete_vehicle():
+    import textwrap
+    from dataclasses import dataclass as dataclass_
+
+    from ltv_mpc.models import base
+
+    namespace = {"np": np, "dataclass": dataclass_, "Model": Model}
+    exec(textwrap.dedent(base.__doc__.split("complete::\n")[1]), namespace)
+    model = namespace["PointMass"](a_max=2.0)
+    np.testing.assert_array_equal(model.f([0, 0, 1, -1], [0.5, 2]), [1, -1, 0.5, 2])
+    x_bar, u_bar = model.steady_state(np.array([3.0, 4.0, 5.0]))
+    np.testing.assert_array_equal(model.output(x_bar), [3, 4, 0])  # on the ground
+    np.testing.assert_array_equal(model.f(x_bar, u_bar), 0)  # at rest
