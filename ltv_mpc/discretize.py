@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 
 from ltv_mpc.errors import DimensionError
 from ltv_mpc.models.base import FloatArray, Model
-from ltv_mpc.models.kernels import kernel_module
+from ltv_mpc.models.kernels import kernel_module, source_digest
 
 #: Classical RK4 tableau: stage ``s`` is evaluated at ``x + C[s] h k_{s-1}`` and weighted by
 #: ``W[s] h / 6`` (``C[0]`` is unused: the first stage is at ``x``).
@@ -63,6 +63,12 @@ def _rk4_into(rhs: Any, x: Any, u: Any, p: Any, h: float, w: Any, disturbed: boo
         for i in range(nx):
             out[i] += wt * k[i]
             xs[i] = x[i] + c * k[i]
+
+
+#: The one RK4 as a plain Python function, ``rk4_into(rhs, x, u, p, h, w, disturbed, out, k,
+#: xs)``: it runs on numpy batches (last axis the batch, :func:`rk4_batch`) and on symbolic
+#: vectors (e.g. CasADi's) as well, with ``rhs`` any function of that signature.
+rk4_into = getattr(_rk4_into, "py_func", _rk4_into)
 
 
 @njit(inline="always")
@@ -313,8 +319,7 @@ def rk4_batch(field: Callable[[FloatArray], FloatArray], X: FloatArray,
         k[...] = field(xs.T).T
 
     out = np.empty_like(Xt)
-    step = getattr(_rk4_into, "py_func", _rk4_into)  # the plain function (also without JIT)
-    step(rhs, Xt, None, None, float(h), None, False, out, np.empty_like(Xt),
+    rk4_into(rhs, Xt, None, None, float(h), None, False, out, np.empty_like(Xt),
                       np.empty_like(Xt))
     return np.ascontiguousarray(out.T)
 
@@ -496,3 +501,6 @@ def linearization_stabilizable(model: Model, x_bar: FloatArray, u_bar: FloatArra
     U = np.asarray(u_bar, dtype=float).reshape(1, -1)
     A, B, _ = linearize(model, X, U, dt)
     return unstabilizable_modes(A[0], B[0], tol=tol).size == 0
+
+
+source_digest(sys.modules[__name__])  # the kernels' cache key reads this source now (kernels.py)

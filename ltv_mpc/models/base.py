@@ -76,6 +76,7 @@ from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from ltv_mpc.errors import ConfigError, DimensionError, bad_value
+from ltv_mpc.models.kernels import source_digest
 
 FloatArray = NDArray[np.float64]
 Kernel = Callable[..., None]
@@ -155,6 +156,9 @@ class Model(ABC):
         if abstract:
             return
         _check_definition(cls)
+        # the kernel cache's key reads the equations' source now, as this process runs it
+        source_digest(cls.rhs_kernel)
+        source_digest(cls.jac_kernel)
         # dispatchers are compiled lazily; the real-time kernels embed their own copy
         # (ltv_mpc.models.kernels), so these serve direct calls only
         if "rhs_compiled" not in cls.__dict__:

@@ -40,11 +40,12 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from types import ModuleType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numba
 
-from ltv_mpc.models.base import Model
+if TYPE_CHECKING:  # the base class primes source_digest; only its type is needed here
+    from ltv_mpc.models.base import Model
 
 logger = logging.getLogger(__name__)
 
@@ -55,6 +56,7 @@ _FORMAT = "1"
 
 _MODULES: dict[tuple[type[Model], str], ModuleType] = {}
 _ANNOUNCED: set[type[Model]] = set()
+_DIGESTS: dict[Any, str] = {}
 
 
 def cache_dir() -> Path:
@@ -111,6 +113,21 @@ def kernel_module(cls: type[Model], layer: str, source: str,
     return module
 
 
+def source_digest(obj: Any) -> str:
+    """SHA-256 of the text that defines ``obj`` (a module, or a function: its whole module).
+
+    Memoised per object at its first call, which should come when ``obj`` is defined (the
+    modules of the kernels call it on import, :class:`Model` when a class is created), so that
+    the key describes the code this process runs even if the file is edited later.
+    """
+    digest = _DIGESTS.get(obj)
+    if digest is None:
+        name = getattr(obj, "__qualname__", getattr(obj, "__name__", ""))
+        text = f"{getattr(obj, '__module__', '')}:{name}\n".encode() + _source_of(obj)
+        digest = _DIGESTS[obj] = hashlib.sha256(text).hexdigest()
+    return digest
+
+
 def _identifier(text: str) -> str:
     return re.sub(r"\W", "_", text)
 
@@ -135,10 +152,7 @@ def _key(cls: type[Model], source: str, depends: Sequence[ModuleType]) -> str:
         digest.update(part.encode())
         digest.update(b"\0")
     for obj in (*depends, cls.rhs_kernel, cls.jac_kernel):
-        name = getattr(obj, "__qualname__", getattr(obj, "__name__", ""))
-        digest.update(f"{getattr(obj, '__module__', '')}:{name}".encode())
-        digest.update(_source_of(obj))
-        digest.update(b"\0")
+        digest.update(source_digest(obj).encode())
     return digest.hexdigest()[:16]
 
 

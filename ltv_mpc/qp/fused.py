@@ -31,7 +31,7 @@ from numba import njit
 
 from ltv_mpc import discretize
 from ltv_mpc.models.base import FloatArray, Model
-from ltv_mpc.models.kernels import kernel_module
+from ltv_mpc.models.kernels import kernel_module, source_digest
 from ltv_mpc.qp.layout import QPLayout
 
 
@@ -445,3 +445,5 @@ class StepWriter:
                               slack=float(out[5]))
         return X, U, X_nom, Y, Y_nom, numbers
 
+
+source_digest(sys.modules[__name__])  # the kernels' cache key reads this source now (kernels.py)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ltv_mpc import SimulationError
-from sim import runner
+from sim import plant, runner
 from sim.cli import main
 from sim.results import load_run
 from sim.scenario import WindSpec, builtin, dumps
@@ -51,16 +51,25 @@ def test_error_inside_an_agent_step_saves_the_steps_before(tmp_path, monkeypatch
     assert run.arrays["agent1_x"].shape == (4, 6) and np.all(np.isfinite(run.arrays["t"]))
 
 
-def _exploding(tmp_path):
-    wind = WindSpec(agent=0, start=0.3, stop=1.0, acceleration=(0.0, 1e308, 0.0))
+def _exploding(tmp_path, monkeypatch):
+    # the plant diverges when the wind starts, in step 3 (a finite wind cannot overflow one
+    # RK4 period, so the integrator under wind is made to return NaN)
+    real = plant.rk4_substeps
+
+    def diverging(model, x, u, h, substeps, W=None):
+        out = real(model, x, u, h, substeps, W)
+        return out if W is None or not W.any() else np.full_like(out, np.nan)
+
+    monkeypatch.setattr(plant, "rk4_substeps", diverging)
+    wind = WindSpec(agent=0, start=0.3, stop=1.0, acceleration=(0.0, 1.0, 0.0))
     s = builtin("nominal").replace(winds=(wind,))
     path = tmp_path / "explode.toml"
     path.write_text(dumps(s))
     return s, path
 
 
-def test_non_finite_plant_state_is_a_clear_error_with_data_saved(tmp_path):
-    s, _ = _exploding(tmp_path)
+def test_non_finite_plant_state_is_a_clear_error_with_data_saved(tmp_path, monkeypatch):
+    s, _ = _exploding(tmp_path, monkeypatch)
     with pytest.raises(SimulationError, match="non-finite state"):
         runner.run_scenario(s, out_dir=tmp_path / "run")
     run = load_run(tmp_path / "run")
@@ -70,8 +79,8 @@ def test_non_finite_plant_state_is_a_clear_error_with_data_saved(tmp_path):
     assert np.all(np.isfinite(x[:-1])) and np.all(np.isnan(x[-1]))
 
 
-def test_cli_reports_a_failed_run_in_one_line(tmp_path, capsys):
-    _, path = _exploding(tmp_path)
+def test_cli_reports_a_failed_run_in_one_line(tmp_path, capsys, monkeypatch):
+    _, path = _exploding(tmp_path, monkeypatch)
     out = tmp_path / "cli"
     assert main(["simulate", str(path), "--no-plots", "--quiet", "--out", str(out)]) == 1
     err = capsys.readouterr().err
