@@ -85,8 +85,8 @@ def _timed(argv: Sequence[str], cwd: str) -> float:
 
 def _simulate(python: str, cwd: str) -> tuple[float, dict[str, Any]]:
     report = Path(cwd) / "probe.json"
-    out = Path(cwd) / "run"
-    wall = _timed([python, "-c", _PROBE, str(report), *SIMULATE, "--out", str(out)], cwd)
+    out = tempfile.mkdtemp(prefix="run-", dir=cwd)  # a new, empty --out for every run
+    wall = _timed([python, "-c", _PROBE, str(report), *SIMULATE, "--out", out], cwd)
     data: dict[str, Any] = json.loads(report.read_text())
     if data["exit_code"] != 0:
         raise RuntimeError(f"{python}: simulate exited with {data['exit_code']}")
