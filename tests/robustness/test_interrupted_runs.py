@@ -6,11 +6,10 @@ import numpy as np
 import pytest
 
 from ltv_mpc import SimulationError
-from sim import runner
+from sim import plant, runner
 from sim.cli import main
-from sim.disturbances import AgentDisturbance, Wind
 from sim.results import load_run
-from sim.scenario import builtin, dumps
+from sim.scenario import WindSpec, builtin, dumps
 
 pytestmark = pytest.mark.slow
 
@@ -53,20 +52,20 @@ def test_error_inside_an_agent_step_saves_the_steps_before(tmp_path, monkeypatch
 
 
 def _exploding(tmp_path, monkeypatch):
-    """A run whose plant diverges: a 1e308 m/s^2 wind on the quadcopter from 0.3 s.
+    """A run whose plant diverges when the wind starts, in step 3.
 
-    Scenarios refuse such a wind (at most 20 m/s^2), so it is injected past the validation.
+    A finite wind cannot overflow one RK4 period (and scenarios refuse winds above 20 m/s^2),
+    so the integrator under wind is made to return NaN.
     """
-    wind = Wind(start=0.3, stop=1.0, acceleration=(0.0, 1e308, 0.0))
-    real = runner.build_disturbances
+    real = plant.rk4_substeps
 
-    def exploding(scenario, models):
-        out = real(scenario, models)
-        out[0] = AgentDisturbance(models[0].disturbance_channels, models[0].nx, (wind,))
-        return out
+    def diverging(model, x, u, h, substeps, W=None):
+        out = real(model, x, u, h, substeps, W)
+        return out if W is None or not W.any() else np.full_like(out, np.nan)
 
-    monkeypatch.setattr(runner, "build_disturbances", exploding)
-    s = builtin("nominal")
+    monkeypatch.setattr(plant, "rk4_substeps", diverging)
+    wind = WindSpec(agent=0, start=0.3, stop=1.0, acceleration=(0.0, 1.0, 0.0))
+    s = builtin("nominal").replace(winds=(wind,))
     path = tmp_path / "explode.toml"
     path.write_text(dumps(s))
     return s, path
