@@ -23,7 +23,7 @@ import numpy as np
 from ltv_mpc.models.base import FloatArray, Model
 from terminal_sets.ingredients import TerminalIngredients
 
-CODE_VERSION = "terminal-sets-1"
+CODE_VERSION = "terminal-sets-2"
 ENV_VAR = "LTV_MPC_CACHE"
 
 logger = logging.getLogger(__name__)
@@ -40,16 +40,21 @@ def cache_dir() -> Path:
     return base / "terminal"
 
 
-def cache_key(model: Model, Q: FloatArray, R: FloatArray, *, kappa: float, variant: str,
-              seed: int, n_starts: int) -> str:
-    """SHA-256 (hex) of the inputs of :func:`terminal_sets.compute_terminal_ingredients`."""
+def cache_key(model: Model, Q: FloatArray, R: FloatArray, *, kappa: float | None,
+              kappa_fraction: float, variant: str, seed: int, n_starts: int) -> str:
+    """SHA-256 (hex) of the inputs of :func:`terminal_sets.compute_terminal_ingredients`.
+
+    The key is of the request (``kappa`` or, when it is ``None``, ``kappa_fraction``), so that a
+    hit computes nothing: not even the LQR gain that the fraction refers to.
+    """
     payload = {
         "version": CODE_VERSION,
         "kind": model.kind,
         "params": dataclasses.asdict(model),
         "Q": np.asarray(Q, dtype=float).tolist(),
         "R": np.asarray(R, dtype=float).tolist(),
-        "kappa": float(kappa),
+        "kappa": None if kappa is None else float(kappa),
+        "kappa_fraction": None if kappa is not None else float(kappa_fraction),
         "variant": variant,
         "seed": int(seed),
         "n_starts": int(n_starts),

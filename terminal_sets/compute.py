@@ -103,18 +103,18 @@ def compute_terminal_ingredients(model: Model, Q: ArrayLike, R: ArrayLike, *,
         raise bad_value("seed", seed, "a non-negative integer")
     if isinstance(n_starts, bool) or not isinstance(n_starts, int | np.integer) or n_starts < 1:
         raise bad_value("n_starts", n_starts, "an integer >= 1")
-    A, B = steady_state_linearization(model)
     check = stabilizability(model)
     if not check.stabilizable:
         raise ConfigError(f"{model.kind}: {check.reason}, so it has no terminal ingredients; "
                           "expected a stabilizable model (or terminal=\"none\" in MPC)")
+    key = cache.cache_key(model, Qm, Rm, kappa=kappa, kappa_fraction=kappa_fraction,
+                          variant=variant, seed=int(seed), n_starts=int(n_starts))
+    if use_cache and (hit := cache.load(key)) is not None:
+        return hit
+    A, B = steady_state_linearization(model)
     K = lqr_gain(model, Qm, Rm)
     bound = kappa_bound(A, B, K)
     kappa_value = resolve_kappa(kappa, kappa_fraction, bound)
-    key = cache.cache_key(model, Qm, Rm, kappa=kappa_value, variant=variant, seed=int(seed),
-                          n_starts=int(n_starts))
-    if use_cache and (hit := cache.load(key)) is not None:
-        return hit
     P = lyapunov_weight(A, B, K, Qm, Rm, kappa_value)
     radii = constraint_radii(model, K, P)
     binding = r1_radius(radii)

@@ -3,8 +3,7 @@
 For a model linearized at its steady state (both our models are translation-invariant, so one
 set serves every theta), ``xdot = A x + B u``:
 
-1. ``K`` from LQR with the stage weights (continuous Riccati equation), sign convention
-   ``u = K (x - x_bar)``;
+1. ``K`` from LQR with the stage weights (python-control), sign convention ``u = K (x - x_bar)``;
 2. ``kappa`` in ``[0, -max Re eig(A + B K))``;
 3. ``P`` from ``(A_K + kappa I)^T P + P (A_K + kappa I) = -(Q + K^T R K)``.
 """
@@ -130,9 +129,10 @@ def stabilizability(model: Model, dt: float | None = None) -> Stabilizability:
 def lqr_gain(model: Model, Q: FloatArray, R: FloatArray) -> FloatArray:
     """LQR gain with the convention ``u = K (x - x_bar)`` (python-control's ``-K``)."""
     A, B = steady_state_linearization(model)
-    # the arithmetic of python-control's lqr (scipy path), without importing it at start-up
-    X = scipy.linalg.solve_continuous_are(A, B, Q, R)
-    return -np.linalg.solve(R, B.T @ X)
+    import control  # on use: its import costs seconds, and cached ingredients never need it
+
+    K, _, _ = control.lqr(A, B, Q, R)
+    return -np.asarray(K, dtype=float)
 
 
 def kappa_bound(A: FloatArray, B: FloatArray, K: FloatArray) -> float:
@@ -166,8 +166,7 @@ def discrete_riccati_weight(model: Model, Q: FloatArray, R: FloatArray,
 
     x_bar, u_bar = model.steady_state(np.zeros(3))
     Ad, Bd, _ = linearize(model, x_bar[None, :], u_bar[None, :], dt)
-    A, B, Qd, Rd = Ad[0], Bd[0], dt * Q, dt * R
-    # the arithmetic of python-control's dlqr (scipy path), without importing it at start-up
-    P = scipy.linalg.solve_discrete_are(A, B, Qd, Rd)
-    K = scipy.linalg.solve(B.T @ P @ B + Rd, B.T @ P @ A)
-    return P, -K
+    import control  # on use, as in lqr_gain
+
+    K, P, _ = control.dlqr(Ad[0], Bd[0], dt * Q, dt * R)
+    return np.asarray(P, dtype=float), -np.asarray(K, dtype=float)

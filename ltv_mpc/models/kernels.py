@@ -12,7 +12,7 @@ the layer (the one RK4, the QP readers), so the machine code numba writes beside
 everything the kernel runs, and the next process loads it in milliseconds.
 
 Cache folder
-    ``$LTV_MPC_CACHE_DIR/kernels`` if that variable is set, else
+    ``$LTV_MPC_CACHE/kernels`` if that variable is set, else
     ``$XDG_CACHE_HOME/ltv-mpc/kernels``, else ``~/.cache/ltv-mpc/kernels``. Deleting it is
     always safe (the next process compiles again).
 Invalidation
@@ -50,7 +50,7 @@ if TYPE_CHECKING:  # the base class primes source_digest; only its type is neede
 logger = logging.getLogger(__name__)
 
 #: Environment variable that overrides the cache folder (its ``kernels`` sub-folder is used).
-CACHE_ENV = "LTV_MPC_CACHE_DIR"
+CACHE_ENV = "LTV_MPC_CACHE"
 #: Bumped when the way modules are generated changes.
 _FORMAT = "1"
 

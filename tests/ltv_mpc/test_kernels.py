@@ -275,7 +275,7 @@ print(json.dumps({"hits": sum(sum(s.cache_hits.values()) for s in stats),
 
 
 def test_a_user_vehicle_compiles_once_and_the_next_process_loads_it(tmp_path):
-    env = {**os.environ, "LTV_MPC_CACHE_DIR": str(tmp_path / "cache")}
+    env = {**os.environ, "LTV_MPC_CACHE": str(tmp_path / "cache")}
     env.pop("NUMBA_CACHE_DIR", None)
     env.pop("NUMBA_DISABLE_JIT", None)
     runs = [subprocess.run([sys.executable, "-c", PROBE, __file__], env=env, cwd=tmp_path,
@@ -293,7 +293,7 @@ def test_a_user_vehicle_compiles_once_and_the_next_process_loads_it(tmp_path):
 def test_the_cache_key_follows_the_equations(tmp_path, monkeypatch):
     from ltv_mpc.models import kernels as kernel_cache
 
-    monkeypatch.setenv("LTV_MPC_CACHE_DIR", str(tmp_path))
+    monkeypatch.setenv("LTV_MPC_CACHE", str(tmp_path))
     assert kernel_cache.cache_dir() == Path(tmp_path) / "kernels"
     source = "x = 1\n"
     keys = {cls: kernel_cache._key(cls, source, ()) for cls in (PointMass, Unicycle, Boat)}

@@ -79,7 +79,7 @@ def test_use_cache_false_writes_nothing(fresh_cache):
 
 
 def test_key_depends_on_every_input():
-    base = {"kappa": 0.5, "variant": "full", "seed": 0, "n_starts": 16}
+    base = {"kappa": 0.5, "kappa_fraction": 0.9, "variant": "full", "seed": 0, "n_starts": 16}
     key = cache.cache_key(Boat(), Q_B, R_B, **base)
     assert key == cache.cache_key(Boat(), Q_B.copy(), R_B.copy(), **base)
     others = [
@@ -90,5 +90,27 @@ def test_key_depends_on_every_input():
         cache.cache_key(Boat(), Q_B, R_B, **(base | {"variant": "half"})),
         cache.cache_key(Boat(), Q_B, R_B, **(base | {"seed": 1})),
         cache.cache_key(Boat(), Q_B, R_B, **(base | {"n_starts": 8})),
+        cache.cache_key(Boat(), Q_B, R_B, **(base | {"kappa": None})),
+        cache.cache_key(Boat(), Q_B, R_B, **(base | {"kappa": None, "kappa_fraction": 0.8})),
     ]
+    # a given kappa makes the fraction irrelevant
+    assert key == cache.cache_key(Boat(), Q_B, R_B, **(base | {"kappa_fraction": 0.5}))
     assert len({key, *others}) == len(others) + 1
+
+
+def test_a_cache_hit_computes_nothing(tmp_path):
+    """A second process loads the ingredients without the LQR (nor python-control's import)."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import sys, numpy as np\n"
+            "from ltv_mpc.models import Boat\n"
+            "from terminal_sets import compute_terminal_ingredients\n"
+            "compute_terminal_ingredients(Boat(), np.diag([5., 5, 1, 1, 1, 1]), np.eye(3))\n"
+            "print('control' in sys.modules)\n")
+    env = {**os.environ, cache.ENV_VAR: str(tmp_path)}
+    runs = [subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                           text=True, check=True, timeout=300).stdout.split()[-1]
+            for _ in range(2)]
+    assert runs == ["True", "False"]
