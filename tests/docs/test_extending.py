@@ -49,7 +49,7 @@ def test_the_rover_example_lands(tmp_path: Path) -> None:
     assert summary["rendezvous"] and summary["touchdown"]
     assert summary["landed"], summary["landing_offset_xy"]
     rover = summary["agents"][1]
-    assert rover["kind"] == "my_vehicles:Rover"
+    assert rover["kind"] == "rover"  # the class's kind, not the text that named it
     # The rover moved to the rendezvous point: its final output is within a deck's half-width
     # of the quadcopter's touchdown point.
     quad = summary["agents"][0]
