@@ -746,6 +746,13 @@ def _run_bench(cfg: BenchConfig, log: Any) -> dict[str, Any]:
     for setup in quads:
         scaling += scaling_rows(cfg, setup)
     anchor, e2e = _child_records(cfg, records, log)
+    startup: dict[str, Any] = {"skipped": True, "reason": "not requested (--no-baselines)"}
+    if cfg.end_to_end_runs > 0:
+        from sim.bench.startup import startup_record
+
+        t0 = time.perf_counter()
+        startup = startup_record(runs=cfg.end_to_end_runs)
+        log(f"start-up (second process, warm caches): {time.perf_counter() - t0:.1f} s")
     return {
         "machine": machine_info(),
         "scenario": {"name": s.name, "dt": s.dt, "horizon": s.horizon,
@@ -770,7 +777,7 @@ def _run_bench(cfg: BenchConfig, log: Any) -> dict[str, Any]:
                      "minimum over the repeats")},
         "baselines_note": note,
         "baselines": baselines, "records": records, "scaling": scaling,
-        "anchor": anchor, "end_to_end": e2e,
+        "anchor": anchor, "end_to_end": e2e, "startup": startup,
         "tail_note": ("tail: steps slower than threshold_ms (first step of each repeat "
                       "excluded), classified by what the step was doing: negotiating, "
                       "theta_moved (the OCP's theta changed, or the agent moved it), "

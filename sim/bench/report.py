@@ -188,6 +188,21 @@ def end_to_end_section(doc: dict[str, Any]) -> list[str]:
             f"Speed-up of the whole run (IPOPT process / ours): {_f(e['speedup'])}x."]
 
 
+def startup_section(doc: dict[str, Any]) -> list[str]:
+    """A second process's start-up: compilation and wall time against the imports."""
+    st = doc.get("startup") or {"skipped": True, "reason": "not in this JSON"}
+    if st.get("skipped"):
+        return [f"Skipped: {st.get('reason')}."]
+    a, t = st["after"], st["targets"]
+    return [f"`{st['command']}` against `{st['reference']}`, medians of {st['runs']} warm runs "
+            "each, interleaved.", "",
+            *_table(["simulate wall (s)", "imports wall (s)", "ratio", "compiling (s)"],
+                    [[_f(a["simulate_s"]), _f(a["reference_s"]), _f(a["ratio"]),
+                      _f(a["compile_s"])]]), "",
+            f"Targets: compiling at most {_f(t['compile_s_max'])} s, ratio at most "
+            f"{_f(t['ratio_max'])}x; met: {'yes' if a['meets_targets'] else 'no'}."]
+
+
 def scaling_section(doc: dict[str, Any]) -> list[str]:
     """Median step time per horizon."""
     if not doc.get("scaling"):
@@ -217,6 +232,7 @@ def render_markdown(doc: dict[str, Any], source: str) -> str:
            *ratios_section(doc), "", "### What each baseline solves", "",
            *constraints_section(doc), "", "### Anchor: TinyMPC on the LTI problem", "",
            *anchor_section(doc), "", "### End to end", "", *end_to_end_section(doc), "",
+           "### Start-up of a second process", "", *startup_section(doc), "",
            "### Scaling", "", *scaling_section(doc), ""]
     return "\n".join(out)
 
