@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import NoReturn
 
 from ltv_mpc.errors import LtvMpcError, SimulationError
+from sim.cli import fly
 from sim.cli.argtypes import int_at_least, positive_float, probabilities, probability
 
 PROG = "ltv-mpc"
@@ -80,6 +81,7 @@ def _parser() -> argparse.ArgumentParser:
                        help="network seeds per loss (default 5)")
     sweep.add_argument("--workers", type=int_at_least(1), default=2)
     sweep.add_argument("--json", dest="json_path", help="also write the rows to FILE")
+    fly.add_parser(sub)
     sub.add_parser("terminal", help="terminal-set report", add_help=False)
     sub.add_parser("bench", help="timing benchmark", add_help=False)
     return parser
@@ -162,7 +164,7 @@ def _loss_sweep(args: argparse.Namespace) -> int:
 
 _COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "simulate": _simulate, "scenarios": _scenarios, "campaign": _campaign,
-    "loss-sweep": _loss_sweep}
+    "loss-sweep": _loss_sweep, "fly": fly.run}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

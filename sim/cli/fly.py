@@ -1,0 +1,78 @@
+"""``ltv-mpc fly SCENARIO [--transport zenoh] [--realtime | --as-fast-as-possible] ...``.
+
+One OS process per agent and one plant process over zenoh (:mod:`sim.transport`); the run
+folder (``--out``, default ``runs/<name>-fly-<time>/``) gets ``summary.json``, the processes'
+records and ``logs/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from sim.cli.argtypes import positive_float
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Register ``fly`` on the command line's subparsers."""
+    fly = sub.add_parser("fly", help="agents as separate processes over zenoh")
+    fly.add_argument("scenario", help="built-in name or TOML file")
+    fly.add_argument("--transport", choices=("zenoh",), default="zenoh",
+                     help="middleware (default zenoh)")
+    clock = fly.add_mutually_exclusive_group()
+    clock.add_argument("--realtime", dest="realtime", action="store_true",
+                       help="every agent steps on the wall clock at 1/dt; the plant waits "
+                       "for nobody")
+    clock.add_argument("--as-fast-as-possible", dest="realtime", action="store_false",
+                       help="lock-step on the plant's clock (default; same results as "
+                       "simulate)")
+    fly.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                     help="a zenoh router, e.g. tcp/host:7447 (default: peers on 127.0.0.1)")
+    fly.add_argument("--kill", action="append", default=[], metavar="AGENT@T",
+                     help="SIGKILL agent AGENT at plant time T s (tests; repeatable)")
+    fly.add_argument("--duration", type=positive_float,
+                     help="simulated seconds (overrides the scenario)")
+    fly.add_argument("--safe-height", type=positive_float, default=1.0,
+                     help="height above the deck a lander holds when its platform is gone "
+                     "(default 1 m)")
+    fly.add_argument("--ready-timeout", type=positive_float, default=600.0,
+                     help="seconds to wait for every process to warm up (default 600)")
+    fly.add_argument("--out", type=Path, help="run folder (default runs/<name>-fly-<time>/)")
+    fly.add_argument("--json", dest="json_path",
+                     help="also write the summary to FILE ('-' for stdout)")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``fly``; returns the exit code."""
+    from sim.results import dumps_json
+    from sim.runner import default_out_dir
+    from sim.scenario import load_scenario
+    from sim.transport.launcher import Kill, fly
+
+    scenario = load_scenario(args.scenario)
+    if args.duration is not None:
+        scenario = scenario.replace(duration=args.duration)
+    kills = [Kill.parse(k) for k in args.kill]
+    out = args.out if args.out is not None else default_out_dir(f"{scenario.name}-fly")
+    result = fly(scenario, out_dir=out, realtime=args.realtime, connect=args.connect,
+                 kills=kills, safe_height=args.safe_height, ready_timeout=args.ready_timeout)
+    s = result.summary
+    text = dumps_json(s, indent=2)
+    if args.json_path == "-":
+        print(text)
+        return 0
+    if args.json_path:
+        Path(args.json_path).write_text(text + "\n", encoding="utf-8")
+    print(f"{s['scenario']} ({s.get('clock')}): rendezvous={s.get('rendezvous')} at "
+          f"{s.get('rendezvous_time')} s, landed={s.get('landed')} (offset "
+          f"{s.get('landing_offset_xy')} m), theta messages {s.get('messages_sent')} "
+          f"({s.get('messages_on_wire')} on the wire); outputs in {out}")
+    for a in s.get("agents", []):
+        lat = a["theta_latency_ms"]
+        print(f"  {a['name']} ({a['kind']}): {a['outcome']}"
+              f"{'' if a['reason'] is None else ' - ' + a['reason']}; step "
+              f"{a['step_ms']['median']:.1f}/{a['step_ms']['max']:.1f} ms median/max, "
+              f"deadline misses {a['deadline_misses']}, held inputs {a['held_inputs']}, "
+              f"theta latency {lat['median']:.2f}/{lat['p99']:.2f}/{lat['max']:.2f} ms "
+              f"median/p99/max")
+    return 0 if s.get("complete") else 1
