@@ -1,7 +1,8 @@
 """``ltv-mpc fly``: start the plant and one process per agent, run the clock, stop them all.
 
 1. The launcher writes ``scenario.toml`` and ``fly.json`` into the run folder, opens its own
-   zenoh session (listening on ``tcp/127.0.0.1:<free port>``), and starts the processes in
+   zenoh session (listening on ``tcp/127.0.0.1:<free port>``, the hub every process connects
+   to, besides the ``--connect`` endpoints), and starts the processes in
    their own sessions (so that a Ctrl-C at the terminal reaches the launcher only), with
    their output in ``logs/<name>.log`` and, on Linux, a parent-death signal.
 2. Warm-up handshake: every process builds and warms its kernels, declares its liveliness
@@ -138,13 +139,8 @@ def fly(scenario: Scenario, *, out_dir: str | Path, realtime: bool = False,
     (out / "scenario.toml").write_text(dumps(scenario), encoding="utf-8")
     run = run_id or f"{scenario.name}-{secrets.token_hex(3)}"
     keys = Keys(run)
-    if connect:
-        own_listen: tuple[str, ...] = ()
-        cfg_listen: tuple[str, ...] = ()
-        cfg_connect = tuple(connect)
-    else:
-        hub = f"tcp/{LOCALHOST}:{free_port()}"
-        own_listen, cfg_listen, cfg_connect = (hub,), (f"tcp/{LOCALHOST}:0",), (hub,)
+    hub = f"tcp/{LOCALHOST}:{free_port()}"
+    own_listen, cfg_listen, cfg_connect = (hub,), (f"tcp/{LOCALHOST}:0",), (hub, *connect)
     cfg = FlyConfig(run=run, scenario_file=str((out / "scenario.toml").resolve()),
                     out_dir=str(out.resolve()), realtime=realtime, listen=cfg_listen,
                     connect=cfg_connect, safe_height=safe_height, ready_timeout=ready_timeout,
@@ -153,8 +149,7 @@ def fly(scenario: Scenario, *, out_dir: str | Path, realtime: bool = False,
     write_summary(out / "summary.json", {"scenario": scenario.name, "complete": False,
                                          "incomplete_reason": "running"})
     zenoh = import_zenoh()
-    session = zenoh.open(zenoh_config(listen=own_listen, connect=cfg_connect if connect
-                                      else ()))
+    session = zenoh.open(zenoh_config(listen=own_listen, connect=tuple(connect)))
     procs: dict[str, subprocess.Popen[bytes]] = {}
     logs: list[IO[bytes]] = []
     events: dict[str, Any] = {"kills": [], "exits": {}}
@@ -341,7 +336,7 @@ def build_summary(s: Scenario, cfg: FlyConfig, out: Path, events: dict[str, Any]
     periodic = len(models) * negotiation_steps
     summary: dict[str, Any] = {
         "scenario": s.name, "transport": "zenoh", "run": cfg.run,
-        "key_prefix": Keys(cfg.run).prefix,
+        "key_prefix": Keys(cfg.run).prefix, "endpoints": list(cfg.connect),
         "clock": "realtime" if cfg.realtime else "lock-step",
         "complete": complete, "incomplete_reason": incomplete_reason,
         "terminal": s.terminal, "solver": s.solver, "mode": s.mode,

@@ -4,7 +4,7 @@ The session is in peer mode with multicast scouting off. The launcher listens on
 ``tcp/127.0.0.1:<port>``; every other process listens on ``tcp/127.0.0.1:0`` (a port the
 system picks) and connects to the launcher, and gossip over those links lets the peers find
 and connect to each other, still on 127.0.0.1 only. With ``connect`` (a router, e.g.
-``tcp/host:7447``) every process connects there instead and listens nowhere.
+``tcp/host:7447``, or an outside peer listening there) every process connects there too.
 """
 
 from __future__ import annotations

@@ -1,0 +1,84 @@
+"""The wire format of the zenoh transport: CDR payloads, keys, attachments, options."""
+
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+import pytest
+
+from ltv_mpc.errors import ConfigError
+from sim.transport.codec import (
+    Keys,
+    decode_attachment,
+    decode_point,
+    decode_vector,
+    encode_attachment,
+    encode_point,
+    encode_vector,
+    name_in,
+)
+from sim.transport.launcher import Kill, check_scenario
+from sim.scenario import load_scenario
+from sim.channel import NetworkConfig
+
+
+def test_point_is_cdr_le_geometry_msgs_point() -> None:
+    payload = encode_point((1.5, -2.25, 0.0))
+    assert payload[:4] == bytes([0x00, 0x01, 0x00, 0x00])
+    assert len(payload) == 28
+    assert payload[4:] == struct.pack("<ddd", 1.5, -2.25, 0.0)
+    assert decode_point(payload) == (1.5, -2.25, 0.0)
+
+
+def test_vector_is_float64_multiarray_with_empty_layout() -> None:
+    x = np.array([4.0, 2.0, 5.0, 0.1, -0.2, 0.3])
+    payload = encode_vector(x)
+    # header, dim length 0, data_offset 0, data length, padding to 8, data
+    assert payload[:20] == bytes([0, 1, 0, 0]) + struct.pack("<III", 0, 0, 6) + bytes(4)
+    assert len(payload) == 20 + 8 * 6
+    np.testing.assert_array_equal(decode_vector(payload), x)
+
+
+@pytest.mark.parametrize("payload", [b"", b"\x00\x01\x00\x00" + bytes(16),
+                                     b"\x01\x00\x00\x00" + bytes(24)])
+def test_bad_point_payload_is_rejected(payload: bytes) -> None:
+    with pytest.raises(ValueError, match="theta payload"):
+        decode_point(payload)
+
+
+def test_keys_and_names() -> None:
+    k = Keys("wind-abc123")
+    assert k.state(0) == "ltv/wind-abc123/agent0/state"
+    assert k.input(1) == "ltv/wind-abc123/agent1/input"
+    assert k.theta() == "ltv/wind-abc123/group0/theta"
+    assert k.alive("plant") == "ltv/wind-abc123/plant/alive"
+    assert name_in(k.alive("agent1")) == "agent1"
+    with pytest.raises(ConfigError, match="run"):
+        Keys("a/b")
+    with pytest.raises(ConfigError, match="run"):
+        Keys("*")
+
+
+def test_attachment_round_trip() -> None:
+    fields = {"sender": 1, "seq": 7, "step": 12, "stamp": 1.25}
+    assert decode_attachment(encode_attachment(fields)) == fields
+    assert decode_attachment(None) == {}
+
+
+def test_kill_option() -> None:
+    assert Kill.parse("agent1@2.5") == Kill(agent=1, t=2.5)
+    assert Kill.parse("0@0") == Kill(agent=0, t=0.0)
+    for bad in ("1", "x@2", "1@-1", "-1@2"):
+        with pytest.raises(ConfigError, match="--kill"):
+            Kill.parse(bad)
+
+
+def test_unsupported_network_features_are_one_line_errors() -> None:
+    s = load_scenario("nominal")
+    with pytest.raises(ConfigError, match="network.resend"):
+        check_scenario(s.replace(network=NetworkConfig(resend="ack")), [])
+    with pytest.raises(ConfigError, match="network.duplicate"):
+        check_scenario(s.replace(network=NetworkConfig(duplicate=0.1)), [])
+    with pytest.raises(ConfigError, match="--kill"):
+        check_scenario(s, [Kill(agent=2, t=1.0)])
