@@ -9,11 +9,12 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
 
 from sim.cli.argtypes import positive_float
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def add_parser(sub: Any) -> None:
     """Register ``fly`` on the command line's subparsers."""
     fly = sub.add_parser("fly", help="agents as separate processes over zenoh")
     fly.add_argument("scenario", help="built-in name or TOML file")

@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 
 from ltv_mpc.errors import ConfigError
+from sim.channel import NetworkConfig
+from sim.scenario import load_scenario
 from sim.transport.codec import (
     Keys,
     decode_attachment,
@@ -19,8 +21,6 @@ from sim.transport.codec import (
     name_in,
 )
 from sim.transport.launcher import Kill, check_scenario
-from sim.scenario import load_scenario
-from sim.channel import NetworkConfig
 
 
 def test_point_is_cdr_le_geometry_msgs_point() -> None:
@@ -76,9 +76,9 @@ def test_kill_option() -> None:
 
 def test_unsupported_network_features_are_one_line_errors() -> None:
     s = load_scenario("nominal")
-    with pytest.raises(ConfigError, match="network.resend"):
+    with pytest.raises(ConfigError, match=r"network\.resend"):
         check_scenario(s.replace(network=NetworkConfig(resend="ack")), [])
-    with pytest.raises(ConfigError, match="network.duplicate"):
+    with pytest.raises(ConfigError, match=r"network\.duplicate"):
         check_scenario(s.replace(network=NetworkConfig(duplicate=0.1)), [])
     with pytest.raises(ConfigError, match="--kill"):
         check_scenario(s, [Kill(agent=2, t=1.0)])

@@ -165,7 +165,7 @@ def test_ctrl_c_during_warm_up_leaves_no_process(tmp_path: Path) -> None:
             launcher.wait()
     assert launcher.returncode == 130, err
     assert "interrupted" in err and "Traceback" not in err
-    gone, alive = psutil.wait_procs(children, timeout=5)
+    _gone, alive = psutil.wait_procs(children, timeout=5)
     assert alive == [] and _remaining(out) == []
     summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
     assert summary["complete"] is False and "KeyboardInterrupt" in summary["incomplete_reason"]
