@@ -39,10 +39,10 @@ from typing import Any
 
 import numpy as np
 
-from ltv_mpc.faults import inject_faults
 from ltv_mpc.models.base import FloatArray
 from sim.agent import Agent, Observation, make_model
 from sim.channel import Message
+from sim.faults import inject_faults
 from sim.rendezvous import ThetaSet, initial_theta
 from sim.results import dumps_json
 from sim.runner import _make_agent
