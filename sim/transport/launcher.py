@@ -381,12 +381,22 @@ def _theta_final(rows: list[dict[str, Any]], rendezvous_k: int | None,
 
 
 def _deaths(plant: dict[str, Any], events: dict[str, Any]) -> list[dict[str, Any]]:
-    killed = {k["agent"]: k for k in events.get("kills", [])}
+    """Who died when (the plant's clock when its token vanished), and how (exit code)."""
+    killed = {k["agent"] for k in events.get("kills", [])}
+    exits = events.get("exits", {})
     rows = []
     for d in plant.get("deaths", []):
-        row = {"agent": d["agent"], "name": d["name"], "t": d["t"], "step": d["step"],
-               "how": "SIGKILL (--kill)" if d["agent"] in killed else "exited"}
-        rows.append(row)
+        code = exits.get(d["name"])
+        if code is not None and code < 0:
+            how = f"killed by signal {-code}"
+        elif code:
+            how = f"exited with code {code}"
+        else:
+            how = "exited"
+        if d["agent"] in killed:
+            how += " (--kill)"
+        rows.append({"agent": d["agent"], "name": d["name"], "t": d["t"], "step": d["step"],
+                     "how": how, "exit_code": code})
     return rows
 
 
@@ -397,6 +407,10 @@ def _agent_row(i: int, model: Any, rows: list[dict[str, Any]], final: dict[str, 
     held = plant.get("held_inputs", [0] * (i + 1))
     if death is not None:
         outcome, reason = "dead", f"{death['how']} at t = {death['t']:.2f} s"
+        if touchdown is not None and touchdown["agent"] == i:
+            reason += (f"; its vehicle, holding its last input, touched down at t = "
+                       f"{touchdown['time']:.2f} s "
+                       f"{'on' if touchdown['landed'] else 'off'} the platform")
     elif model.role == "lander":
         if touchdown is not None and touchdown["agent"] == i:
             outcome = "landed" if touchdown["landed"] else "off the platform"
@@ -414,6 +428,7 @@ def _agent_row(i: int, model: Any, rows: list[dict[str, Any]], final: dict[str, 
         "messages_sent": sum(len(r["messages"]) for r in rows),
         "final_output": _final_output(model, i, plant, steps_rows),
         "step_ms": _stats(np.array([r["step_ms"] for r in rows[1:]], dtype=float)),
+        "first_step_ms": rows[0]["step_ms"] if rows else None,
         "deadline_misses": int(final.get("deadline_misses", 0)),
         "skipped_states": int(final.get("skipped_states", 0)),
         "theta_latency_ms": _stats(np.array(final.get("theta_latency_ms", []), dtype=float)),

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ltv_mpc.errors import LtvMpcError, bad_value
+from ltv_mpc.errors import SimulationError, bad_value
 from sim.transport.codec import Keys, name_in
 
 logger = logging.getLogger(__name__)
@@ -28,8 +28,9 @@ logger = logging.getLogger(__name__)
 LOCALHOST = "127.0.0.1"
 
 
-class TransportError(LtvMpcError, RuntimeError):
-    """A process of the run failed, timed out, or zenoh is missing."""
+class TransportError(SimulationError):
+    """A process of the run failed or timed out, or zenoh is missing (the command line exits
+    with code 1; the records up to the failure are in the run folder)."""
 
 
 def import_zenoh() -> Any:

@@ -1,4 +1,5 @@
-"""The wire format of the zenoh transport: CDR payloads, keys, attachments, options."""
+"""The wire format of the zenoh transport (CDR payloads, keys, attachments, options) and the
+agent's network imperfections (loss at the sender, delays), without processes."""
 
 from __future__ import annotations
 
@@ -8,8 +9,9 @@ import numpy as np
 import pytest
 
 from ltv_mpc.errors import ConfigError
-from sim.channel import NetworkConfig
+from sim.channel import Message, NetworkConfig
 from sim.scenario import load_scenario
+from sim.transport.agent_process import AgentProcess
 from sim.transport.codec import (
     Keys,
     decode_attachment,
@@ -21,6 +23,7 @@ from sim.transport.codec import (
     name_in,
 )
 from sim.transport.launcher import Kill, check_scenario
+from sim.transport.session import FlyConfig
 
 
 def test_point_is_cdr_le_geometry_msgs_point() -> None:
@@ -82,3 +85,60 @@ def test_unsupported_network_features_are_one_line_errors() -> None:
         check_scenario(s.replace(network=NetworkConfig(duplicate=0.1)), [])
     with pytest.raises(ConfigError, match="--kill"):
         check_scenario(s, [Kill(agent=2, t=1.0)])
+
+
+class _Recorder:
+    """Stands in for a zenoh publisher."""
+
+    def __init__(self) -> None:
+        self.puts: list[tuple[bytes, bytes]] = []
+
+    def put(self, payload: bytes, *, attachment: bytes) -> None:
+        self.puts.append((payload, attachment))
+
+
+def _agent_node(network: NetworkConfig, index: int = 0) -> AgentProcess:
+    s = load_scenario("wind").replace(network=network)
+    cfg = FlyConfig(run="test-000000", scenario_file="unused.toml", out_dir="unused",
+                    realtime=False, listen=(), connect=())
+    return AgentProcess(cfg, s, index)
+
+
+def _messages(n: int) -> list[Message]:
+    return [Message(sender=0, t_sent=0.1 * k, step=k, theta=(float(k), 0.0, 0.0))
+            for k in range(n)]
+
+
+def test_loss_is_drawn_at_the_sender_seeded_and_keeps_sequence_numbers() -> None:
+    runs = []
+    for _ in range(2):
+        node, pub = _agent_node(NetworkConfig(loss=0.3, seed=4)), _Recorder()
+        sent = [node._put_theta(pub, m) for m in _messages(400)]
+        runs.append(sent)
+        assert [m["seq"] for m in sent] == list(range(400))
+        lost = sum(m["lost"] for m in sent)
+        assert node.lost == lost and len(pub.puts) == node.put_count == 400 - lost
+        assert 0.2 < lost / 400 < 0.4  # a Bernoulli(0.3) count, binomial sd 0.023
+        seqs = [decode_attachment(a)["seq"] for _, a in pub.puts]
+        assert seqs == [m["seq"] for m in sent if not m["lost"]]
+        assert [decode_point(p)[0] for p, _ in pub.puts] == [
+            float(m["step"]) for m in sent if not m["lost"]]
+    assert runs[0] == runs[1]  # seeded
+    other = _agent_node(NetworkConfig(loss=0.3, seed=4), index=1)
+    assert [other._put_theta(_Recorder(), m)["lost"] for m in _messages(400)] != [
+        m["lost"] for m in runs[0]]  # each sender has its own stream
+
+
+@pytest.mark.parametrize(("mode", "delay", "first_due"), [("sequential", 0, 5),
+                                                         ("sequential", 2, 7),
+                                                         ("parallel", 0, 6),
+                                                         ("parallel", 2, 8)])
+def test_received_messages_are_due_after_min_delay_and_delay_steps(
+        mode: str, delay: int, first_due: int) -> None:
+    node = _agent_node(NetworkConfig(delay_steps=delay), index=1)
+    node.s = node.s.replace(mode=mode)
+    node.min_delay = 0 if mode == "sequential" else 1
+    node.inbox.theta = [Message(sender=0, t_sent=0.5, step=5, theta=(1.0, 2.0, 0.0))]
+    assert node._due(first_due - 1) == []
+    assert [m.step for m in node._due(first_due)] == [5]
+    assert node.inbox.theta == []

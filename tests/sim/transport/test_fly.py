@@ -120,7 +120,7 @@ def test_killed_platform_agent_lander_holds_safe_height_realtime(tmp_path: Path)
     summ = fr.summary
     assert summ["complete"], summ.get("incomplete_reason")
     assert [d["agent"] for d in summ["deaths"]] == [1]
-    assert summ["deaths"][0]["how"] == "SIGKILL (--kill)"
+    assert summ["deaths"][0]["how"] == "killed by signal 9 (--kill)"
     assert summ["deaths"][0]["t"] >= 1.0
     quad, boat = summ["agents"]
     assert boat["outcome"] == "dead"
