@@ -57,12 +57,12 @@ from sim.transport.codec import (
     encode_point,
     encode_vector,
 )
+from sim.transport.lifeline import die_with_parent
 from sim.transport.session import (
     FlyConfig,
     Presence,
     StartSignal,
     TransportError,
-    die_with_parent,
     import_zenoh,
     parent_alive,
     setup_logging,

@@ -4,7 +4,7 @@
    zenoh session (listening on ``tcp/127.0.0.1:<free port>``, the hub every process connects
    to, besides the ``--connect`` endpoints), and starts the processes in
    their own sessions (so that a Ctrl-C at the terminal reaches the launcher only), with
-   their output in ``logs/<name>.log`` and, on Linux, a parent-death signal.
+   their output in ``logs/<name>.out`` and a lifeline (:mod:`sim.transport.lifeline`).
 2. Warm-up handshake: every process builds and warms its kernels, declares its liveliness
    token, waits for every other process's token, and says ``ready``; the launcher then puts
    the start (the wall time ``t0`` of step 0, a little ahead).
@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
 import secrets
 import signal
 import socket
@@ -38,6 +39,7 @@ from sim.results import dumps_json, write_summary
 from sim.runner import _stats, constraint_violation, failure_reason
 from sim.scenario import Scenario, dumps, initial_state
 from sim.transport.codec import Keys, agent_name, decode_attachment
+from sim.transport.lifeline import PARENT_ENV
 from sim.transport.session import (
     LOCALHOST,
     FlyConfig,
@@ -213,16 +215,18 @@ class _Watch:
 def _start(cfg: FlyConfig, n_agents: int, out: Path,
            logs: list[IO[bytes]]) -> dict[str, subprocess.Popen[bytes]]:
     fly_json = str(out.resolve() / "fly.json")
-    commands = {"plant": [sys.executable, "-m", "sim.transport.plant_process", fly_json]}
+    entry = [sys.executable, "-m", "sim.transport.lifeline"]
+    commands = {"plant": [*entry, "plant", fly_json]}
     for i in range(n_agents):
-        commands[agent_name(i)] = [sys.executable, "-m", "sim.transport.agent_process",
-                                   fly_json, str(i)]
+        commands[agent_name(i)] = [*entry, "agent", fly_json, str(i)]
+    env = {**os.environ, PARENT_ENV: str(os.getpid())}
     procs: dict[str, subprocess.Popen[bytes]] = {}
     for name, command in commands.items():
         log = (out / "logs" / f"{name}.out").open("wb")
         logs.append(log)
         procs[name] = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT,
-                                       stdin=subprocess.DEVNULL, start_new_session=True)
+                                       stdin=subprocess.DEVNULL, start_new_session=True,
+                                       env=env)
         logger.info("started %s (pid %d)", name, procs[name].pid)
     return procs
 
@@ -321,7 +325,9 @@ def build_summary(s: Scenario, cfg: FlyConfig, out: Path, events: dict[str, Any]
     finals = [_read_json(out / f"{agent_name(i)}.json") for i in range(len(models))]
     complete = incomplete_reason is None and bool(plant.get("complete"))
     if incomplete_reason is None and not plant.get("complete"):
-        incomplete_reason = "the plant did not complete the run (see logs/plant.log)"
+        code = events.get("exits", {}).get("plant")
+        incomplete_reason = (f"the plant did not complete the run (exit code {code}; see "
+                             "logs/plant.log)")
     rendezvous_k = plant.get("rendezvous_k")
     touchdown = plant.get("touchdown")
     steps = int(plant.get("steps", len(steps_rows)))

@@ -11,10 +11,11 @@ its input of step ``k - 1``. It then integrates every vehicle over ``[t_k, t_{k+
 - realtime: it waits for nobody; at ``t0 + (k + 1) dt`` an agent whose input of step ``k``
   has not arrived has its newest earlier input held, and the step is counted as held.
 
-A dead agent's vehicle keeps its last input. The negotiation ends at the first step at which
-every live agent's input reports its stopping condition met (the team condition of
-Algorithm 1); the run ends at touchdown or at the scenario's duration, and the plant then puts
-``ltv/<run>/plant/end``.
+A dead agent's vehicle keeps its last input; before an agent's first input arrives, its
+vehicle holds the steady input ``u_bar = H_u y_i(t_0)`` of its initial output. The
+negotiation ends at the first step at which every live agent's input reports its stopping
+condition met (the team condition of Algorithm 1); the run ends at touchdown or at the
+scenario's duration, and the plant then puts ``ltv/<run>/plant/end``.
 """
 
 from __future__ import annotations
@@ -44,12 +45,12 @@ from sim.transport.codec import (
     encode_attachment,
     encode_vector,
 )
+from sim.transport.lifeline import die_with_parent
 from sim.transport.session import (
     FlyConfig,
     Presence,
     StartSignal,
     TransportError,
-    die_with_parent,
     import_zenoh,
     parent_alive,
     setup_logging,
@@ -142,7 +143,9 @@ class PlantProcess:
         n_steps = round(s.duration / s.dt)
         negotiating, rendezvous_k, touchdown = True, None, None
         held = [0] * self.n
-        last_u = [np.zeros(m.nu) for m in self.models]
+        # before its first input arrives, a vehicle holds the steady input at its initial output
+        last_u = [np.asarray(m.steady_state(m.C @ x)[1], dtype=float).copy()
+                  for m, x in zip(self.models, self.states, strict=True)]
         published = {agent_name(i): 0 for i in range(self.n)}
         steps = 0
         for step in range(n_steps):

@@ -112,18 +112,6 @@ def zenoh_config(*, listen: Sequence[str], connect: Sequence[str]) -> Any:
     return conf
 
 
-def die_with_parent() -> None:
-    """Linux: deliver SIGKILL to this process when its parent dies (``prctl``)."""
-    try:
-        import ctypes
-        import signal
-
-        libc = ctypes.CDLL("libc.so.6", use_errno=True)
-        libc.prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):  # not Linux: the process watches its parent instead
-        pass
-
-
 def setup_logging(out_dir: str | Path, name: str) -> None:
     """Log to ``<out_dir>/logs/<name>.log``."""
     folder = Path(out_dir) / "logs"

@@ -143,7 +143,9 @@ def test_killed_platform_agent_lander_holds_safe_height_realtime(tmp_path: Path)
     assert _remaining(fr.out_dir) == []
 
 
-def test_ctrl_c_during_warm_up_leaves_no_process(tmp_path: Path) -> None:
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL], ids=["ctrl-c", "kill-9"])
+def test_stopping_the_launcher_during_warm_up_leaves_no_process(tmp_path: Path,
+                                                                 sig: signal.Signals) -> None:
     out = tmp_path / "run"
     env = {**os.environ, "LTV_MPC_FAST": "1"}
     launcher = subprocess.Popen(
@@ -157,15 +159,18 @@ def test_ctrl_c_during_warm_up_leaves_no_process(tmp_path: Path) -> None:
             time.sleep(0.2)
         children: list[Any] = parent.children()
         assert len(children) == 3
-        launcher.send_signal(signal.SIGINT)
+        launcher.send_signal(sig)
         _, err = launcher.communicate(timeout=60)
     finally:
         if launcher.poll() is None:
             launcher.kill()
             launcher.wait()
+    _gone, alive = psutil.wait_procs(children, timeout=10)
+    assert alive == [] and _remaining(out) == []
+    if sig == signal.SIGKILL:  # the lifeline: the processes die with their launcher
+        assert launcher.returncode == -signal.SIGKILL
+        return
     assert launcher.returncode == 130, err
     assert "interrupted" in err and "Traceback" not in err
-    _gone, alive = psutil.wait_procs(children, timeout=5)
-    assert alive == [] and _remaining(out) == []
     summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
     assert summary["complete"] is False and "KeyboardInterrupt" in summary["incomplete_reason"]
