@@ -260,7 +260,7 @@ class AgentProcess:
             pub_input.put(encode_vector(u), attachment=encode_attachment({
                 "sender": self.i, "seq": step, "step": step, "stamp": time.time(),
                 "stop_met": bool(agent.last_report.stop_met) if agent.last_report else False,
-                "published": self.put_count}))
+                "published": self.put_count, "holding": self.hold is not None}))
             t_end = time.time()
             late = self.cfg.realtime and t_end > t0 + (step + 1) * s.dt
             stats["deadline_misses"] += int(late)

@@ -14,8 +14,9 @@ its input of step ``k - 1``. It then integrates every vehicle over ``[t_k, t_{k+
 A dead agent's vehicle keeps its last input; before an agent's first input arrives, its
 vehicle holds the steady input ``u_bar = H_u y_i(t_0)`` of its initial output. The
 negotiation ends at the first step at which every live agent's input reports its stopping
-condition met (the team condition of Algorithm 1); the run ends at touchdown or at the
-scenario's duration, and the plant then puts ``ltv/<run>/plant/end``.
+condition met (the team condition of Algorithm 1), a platform agent being alive and no lander
+holding its safe height; the run ends at touchdown or at the scenario's duration, and the
+plant then puts ``ltv/<run>/plant/end``.
 """
 
 from __future__ import annotations
@@ -156,7 +157,7 @@ class PlantProcess:
                 _sleep_until(t0 + step * s.dt)
             self._publish(pubs, step, t, negotiating, published)
             got = self._collect(step, t0)
-            inputs, stops = [], []
+            inputs, stops, holding = [], [], False
             for i in range(self.n):
                 entry = got.get(i)
                 if entry is None:
@@ -168,11 +169,13 @@ class PlantProcess:
                     last_u[i] = entry[0]
                     published[agent_name(i)] = int(entry[1]["published"])
                     stops.append(bool(entry[1]["stop_met"]))
+                    holding = holding or bool(entry[1].get("holding", False))
                 inputs.append(last_u[i].copy())
             alive = [i for i in range(self.n) if i not in self.dead]
             step_negotiating = negotiating
-            if negotiating and len(stops) == len(alive) and all(stops) and (
-                    all(i in got for i in alive)):
+            platform_alive = not self.platforms or any(p in alive for p in self.platforms)
+            if (negotiating and platform_alive and not holding and all(i in got for i in alive)
+                    and all(stops)):
                 negotiating, rendezvous_k = False, step
             records.write(dumps_json({"k": step, "t": t, "negotiating": step_negotiating,
                                       "x": self.states, "u": inputs,

@@ -125,7 +125,7 @@ def test_killed_platform_agent_lander_holds_safe_height_realtime(tmp_path: Path)
     quad, boat = summ["agents"]
     assert boat["outcome"] == "dead"
     assert quad["outcome"] == "airborne" and "platform agent1 lost" in quad["reason"]
-    assert not summ["landed"] and not summ["touchdown"]
+    assert not summ["landed"] and not summ["touchdown"] and not summ["rendezvous"]
     assert summ["exit_codes"]["agent1"] == -signal.SIGKILL
     assert summ["exit_codes"]["plant"] == 0 and summ["exit_codes"]["agent0"] == 0
     # after the loss the quadcopter's reference is 1 m above the deck and it stays above it
