@@ -28,7 +28,7 @@ from collections.abc import Callable, Sequence
 from importlib import metadata
 from typing import NoReturn
 
-from sim.cli import campaign, delegate, loss_sweep, scenarios, simulate
+from sim.cli import campaign, delegate, fly, loss_sweep, scenarios, simulate
 from sim.cli.interrupt import describe, exit_code, signals_as_interrupts
 from sim.cli.output import OutputError
 
@@ -36,7 +36,7 @@ PROG = "ltv-mpc"
 
 _COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "simulate": simulate.run, "scenarios": scenarios.run, "campaign": campaign.run,
-    "loss-sweep": loss_sweep.run}
+    "loss-sweep": loss_sweep.run, "fly": fly.run}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -67,6 +67,7 @@ def parser() -> argparse.ArgumentParser:
     scenarios.add_parser(sub)
     campaign.add_parser(sub)
     loss_sweep.add_parser(sub)
+    fly.add_parser(sub)
     for name, text in delegate.COMMANDS.items():
         sub.add_parser(name, help=text, add_help=False)
     return p
