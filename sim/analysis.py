@@ -149,8 +149,9 @@ def run_figures(result: Any, directory: str | Path,
                 names: Sequence[str] = ("topview", "perspective", "theta")) -> list[Path]:
     """Draw figures of a :class:`sim.runner.RunResult` with :mod:`sim.plots` into ``directory``.
 
-    Works on results run without an output directory. Returns the PNG paths, in the order of
-    ``names`` (each one of :data:`FIGURES`), named ``<scenario>-<name>.png``.
+    Works on results run without an output directory; the platform's size and height come
+    from ``result.scenario`` when it has one. Returns the PNG paths, in the order of ``names``
+    (each one of :data:`FIGURES`), named ``<scenario>-<name>.png``.
     """
     from sim import plots
     from sim.results import LoadedRun
@@ -165,7 +166,7 @@ def run_figures(result: Any, directory: str | Path,
     paths = []
     for name in names:
         path = root / f"{result.summary['scenario']}-{name}.png"
-        getattr(plots, f"plot_{name}")(run, path)
+        getattr(plots, f"plot_{name}")(run, path, getattr(result, "scenario", None))
         paths.append(path)
     return paths
 
