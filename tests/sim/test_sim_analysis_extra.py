@@ -130,3 +130,136 @@ def test_run_figures_draws_pngs_of_a_short_run(tmp_path):
     assert all(p.read_bytes().startswith(b"\x89PNG") for p in paths)
     (row,) = paper_table([result])
     assert row["scenario"] == "short" and np.isfinite(row["V_o_t0"])
+
+
+# --- sim.plots: what the figures draw, on a synthetic run (no closed loop) -----------------
+
+def _synthetic_run(kinds=("quadcopter", "boat"), heading=0.3):
+    """A run of straight-line paths: landers descend from 5 m to 0, platforms drift in x."""
+    from ltv_mpc.models import Boat, Quadcopter
+    from sim.results import LoadedRun
+
+    classes = {Quadcopter.kind: Quadcopter, Boat.kind: Boat}
+    K = 10
+    t = np.linspace(0.0, 1.0, K + 1)
+    arrays = {"t": t, "kinds": np.array(kinds), "negotiating": np.arange(K) < 6}
+    for i, kind in enumerate(kinds):
+        model = classes[kind]()
+        x = np.zeros((K + 1, model.nx))
+        x[:, 0] = -1.0 + 0.1 * t + i
+        if model.heading_index is not None:
+            x[:, model.heading_index] = heading
+        else:
+            x[:, 2] = 5.0 * (1 - t)
+        arrays.update({f"agent{i}_x": x, f"agent{i}_alpha": np.full(K, 0.2 + i),
+                       f"agent{i}_alpha_bar": np.array(0.2 + i),
+                       f"agent{i}_hard_satisfied": np.ones(K, dtype=bool),
+                       f"agent{i}_theta": np.zeros((K, 3)),
+                       f"agent{i}_pred0_outputs": np.zeros((4, 3))})
+    arrays.update({"msg_sender": np.array([0, 0]), "msg_t": np.array([0.1, 0.2]),
+                   "msg_step": np.array([1, 2]),
+                   "msg_theta": np.array([[-0.6, -0.4, 0.0], [-0.5, -0.5, 0.0]]),
+                   "wind_agent": np.array([0]), "wind_start": np.array([0.0]),
+                   "wind_stop": np.array([0.5]),
+                   "wind_acceleration": np.array([[0.0, 8.0, 0.0]])})
+    summary = {"scenario": "synthetic", "theta_initial": [-2 / 3, -1 / 3, 0.0],
+               "theta_final": [-0.5, -0.5, 0.0], "messages_sent": 2, "messages_periodic": 12,
+               "rendezvous_time": 0.6, "touchdown_time": 1.0, "alpha_policy": "lemma2"}
+    return LoadedRun(path=None, summary=summary, steps=[], arrays=arrays)
+
+
+def _lines(fig, label):
+    return [ln for ax in fig.axes for ln in ax.get_lines() if ln.get_label() == label]
+
+
+def test_perspective_draws_the_platform_at_touchdown_and_theta():
+    import matplotlib.pyplot as plt
+
+    from sim.plots import perspective_figure
+    from sim.scenario import builtin
+
+    run = _synthetic_run(heading=0.3)
+    scenario = builtin("nominal").replace(platform_size=0.8, platform_height=0.25)
+    fig = perspective_figure(run, scenario)
+    (rim,) = _lines(fig, "platform at touchdown")
+    xs, ys, zs = (np.asarray(v, dtype=float) for v in rim.get_data_3d())
+    corners = np.column_stack([xs, ys])[:4]
+    boat_xy = run.arrays["agent1_x"][-1, :2]
+    np.testing.assert_allclose(corners.mean(axis=0), boat_xy, atol=1e-12)
+    np.testing.assert_allclose(zs, 0.25)
+    edges = np.diff(np.column_stack([xs, ys]), axis=0)
+    np.testing.assert_allclose(np.linalg.norm(edges, axis=1), 0.8, atol=1e-12)
+    # the deck is turned by the boat's heading (state heading_index), not drawn axis-aligned
+    np.testing.assert_allclose(edges[0] / 0.8, [np.cos(0.3), np.sin(0.3)], atol=1e-12)
+    (final,) = _lines(fig, "theta final")
+    np.testing.assert_allclose(np.ravel(final.get_data_3d()), run.summary["theta_final"])
+    (start,) = _lines(fig, "theta(t0)")
+    np.testing.assert_allclose(np.ravel(start.get_data_3d()), run.summary["theta_initial"])
+    (path,) = _lines(fig, "theta updates (2)")
+    np.testing.assert_allclose(np.column_stack(path.get_data_3d())[1:], run.arrays["msg_theta"])
+    # paths are outputs y = C x: the boat's third state is its heading, drawn at z = 0
+    (boat,) = _lines(fig, "boat")
+    np.testing.assert_allclose(boat.get_data_3d()[2], 0.0)
+    (quad,) = _lines(fig, "quadcopter")
+    np.testing.assert_allclose(quad.get_data_3d()[2], run.arrays["agent0_x"][:, 2])
+    plt.close(fig)
+
+
+def test_agents_get_distinct_colours_and_labels_from_their_vehicle_class():
+    import matplotlib.pyplot as plt
+
+    from ltv_mpc import ConfigError
+    from ltv_mpc.models import Boat, Quadcopter
+    from sim.plots import agent_styles, perspective_figure
+
+    kinds = (Quadcopter.kind, Quadcopter.kind, Boat.kind)
+    styles = agent_styles(kinds)
+    assert len({st.colour for st in styles}) == 3
+    assert [st.label for st in styles] == [f"{Quadcopter.label} 0", f"{Quadcopter.label} 1",
+                                           Boat.label]
+    assert [st.role for st in styles] == [Quadcopter.role, Quadcopter.role, Boat.role]
+    fig = perspective_figure(_synthetic_run(kinds=kinds))
+    colours = [_lines(fig, st.label)[0].get_color() for st in styles]
+    assert len(set(colours)) == 3
+    plt.close(fig)
+    assert [st.label for st in agent_styles((Boat.kind, Quadcopter.kind))] == [
+        Boat.label, Quadcopter.label]
+    with pytest.raises(ConfigError, match=r"kinds\[1\].*'car'"):
+        agent_styles((Boat.kind, "car"))
+
+
+def test_alpha_plot_marks_and_explains_touchdown():
+    import matplotlib.pyplot as plt
+
+    from sim.plots import alpha_figure
+
+    run = _synthetic_run()
+    fig = alpha_figure(run)
+    (touchdown,) = _lines(fig, "touchdown (run ends)")
+    np.testing.assert_allclose(touchdown.get_xdata(), 1.0)
+    (rendezvous,) = _lines(fig, "rendezvous")
+    np.testing.assert_allclose(rendezvous.get_xdata(), 0.6)
+    note = " ".join(t.get_text() for t in fig.texts)
+    assert "touchdown (t = 1.0 s)" in note and "rendezvous (t = 0.6 s)" in note
+    assert "lemma2" in fig.axes[0].get_title()
+    plt.close(fig)
+    unfinished = _synthetic_run()
+    unfinished.summary.update(touchdown_time=None, rendezvous_time=None)
+    fig = alpha_figure(unfinished)
+    assert not _lines(fig, "touchdown (run ends)")
+    assert "No touchdown" in " ".join(t.get_text() for t in fig.texts)
+    plt.close(fig)
+
+
+def test_plots_never_compare_a_vehicle_kind_to_a_string():
+    """Issue 14: what a vehicle is comes from its class, not from its kind's name."""
+    import ast
+    import inspect
+
+    import sim.plots
+    from sim.plots import VEHICLE_CLASSES
+
+    tree = ast.parse(inspect.getsource(sim.plots))
+    literals = [node.value for node in ast.walk(tree)
+                if isinstance(node, ast.Constant) and node.value in VEHICLE_CLASSES]
+    assert literals == []
