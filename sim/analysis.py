@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -269,4 +269,119 @@ def bench_rows(doc: Mapping[str, Any]) -> list[dict[str, Any]]:
                      "max_ms": st.get("max"), "first_step_ms": r.get("first_step_ms"),
                      **{f"misses_{k}": v for k, v in misses.items()},
                      "landed": r.get("landed")})
+    return rows
+
+
+def ellipse_projection(P: Any, alpha: float, dims: Sequence[int],
+                       n_points: int = 200) -> np.ndarray:
+    """Boundary of the projection of ``{d : d^T P d <= alpha^2}`` onto two coordinates.
+
+    The projection onto the coordinates ``S = dims`` is the ellipse
+    ``{z : z^T ((P^{-1})_{SS})^{-1} z <= alpha^2}``, whose boundary is ``alpha L u`` with
+    ``(P^{-1})_{SS} = L L^T`` and ``u`` on the unit circle.
+
+    Parameters
+    ----------
+    P
+        Terminal weight, shape (nx, nx), symmetric positive definite.
+    alpha
+        Radius (P-norm), positive.
+    dims
+        The two state indices to project on.
+    n_points
+        Points on the boundary.
+
+    Returns
+    -------
+    ndarray
+        Closed boundary curve (first point repeated last), shape (n_points, 2), in the units of
+        the two states.
+    """
+    S = list(dims)
+    if len(S) != 2:
+        raise ValueError(f"dims: got {dims!r}, expected two state indices")
+    sub = np.linalg.inv(np.asarray(P, dtype=float))[np.ix_(S, S)]
+    L = np.linalg.cholesky(0.5 * (sub + sub.T))
+    phi = np.linspace(0.0, 2.0 * np.pi, n_points)
+    return np.asarray(float(alpha) * (np.column_stack([np.cos(phi), np.sin(phi)]) @ L.T))
+
+
+@dataclass(frozen=True, kw_only=True)
+class TerminalTrajectories:
+    """Closed-loop trajectories of the local feedback from states in the terminal set.
+
+    Attributes
+    ----------
+    t
+        Times, s, shape (K + 1,).
+    d
+        Deviations ``x - x_bar`` from the steady state of ``theta = 0``, shape (K + 1, n, nx).
+    V_ratio
+        ``V_f / alpha^2 = ||d||_P^2 / alpha^2``, shape (K + 1, n): at most 1 inside the set.
+    alpha
+        Radius of the set the trajectories start in (P-norm).
+    """
+
+    t: np.ndarray
+    d: np.ndarray
+    V_ratio: np.ndarray
+    alpha: float
+
+
+def terminal_trajectories(model: Any, ingredients: Any, *, alpha: float | None = None,
+                          n_points: int = 12, duration: float = 3.0, dt: float = 0.02,
+                          seed: int = 0) -> TerminalTrajectories:
+    """Nonlinear closed loop ``u = u_bar + K (x - x_bar)`` from seeded states of the set.
+
+    Half the initial deviations lie on ``||d||_P = alpha``, half inside
+    (:func:`terminal_sets.verify.boundary_and_inner_points`); each is integrated with RK4
+    steps of ``dt`` on the model's dynamics (:func:`terminal_sets.verify.rk4_batch`).
+    ``alpha`` defaults to ``ingredients.alpha_bar``.
+    """
+    from terminal_sets.verify import boundary_and_inner_points, rk4_batch
+
+    radius = float(ingredients.alpha_bar if alpha is None else alpha)
+    x_bar, u_bar = model.steady_state(np.zeros(3))
+    K = np.asarray(ingredients.K, dtype=float)
+    P = np.asarray(ingredients.P, dtype=float)
+
+    def closed_loop(X: np.ndarray) -> np.ndarray:
+        return np.asarray(model.f(X, u_bar + (X - x_bar) @ K.T))
+
+    n_steps = max(1, round(duration / dt))
+    X = x_bar + boundary_and_inner_points(P, radius, n_points, seed)
+    states = [X]
+    for _ in range(n_steps):
+        X = rk4_batch(closed_loop, X, dt)
+        states.append(X)
+    d = np.stack(states) - x_bar
+    V_ratio = np.einsum("kni,ij,knj->kn", d, P, d) / radius**2
+    return TerminalTrajectories(t=np.arange(n_steps + 1) * dt, d=d, V_ratio=V_ratio,
+                                alpha=radius)
+
+
+#: Columns of :func:`terminal_policy_table`.
+POLICY_COLUMNS = ("scenario", "terminal", "alpha_policy", "theta_updates", "alpha_max_ratio",
+                  "alpha_exceeds_steps", "terminal_violated_steps", "V_o_max")
+
+
+def terminal_policy_table(results: Iterable[Any], agent: int = 0) -> list[dict[str, Any]]:
+    """One row per :class:`sim.runner.RunResult`: theta updates against what alpha did.
+
+    ``alpha_max_ratio`` is ``max_t alpha_i / alpha_bar_i`` of ``agent`` (1 when alpha never
+    left the set of Lemma 1), ``alpha_exceeds_steps`` its steps with ``alpha > alpha_bar``,
+    ``terminal_violated_steps`` the steps (all agents) where the hard terminal constraint was
+    missed, and ``V_o_max`` the largest rendezvous function ``V_o`` of ``agent``, m^2.
+    """
+    rows = []
+    for r in results:
+        s = r.summary
+        a = s["agents"][agent]
+        V_o = np.asarray(r.arrays.get(f"agent{agent}_V_o", [np.nan]), dtype=float)
+        rows.append({"scenario": s["scenario"], "terminal": s["terminal"],
+                     "alpha_policy": s["alpha_policy"], "theta_updates": s["theta_updates"],
+                     "alpha_max_ratio": float(a["alpha_max"] / a["alpha_bar"]),
+                     "alpha_exceeds_steps": a["alpha_exceeds_steps"],
+                     "terminal_violated_steps": s["terminal_violated_steps"],
+                     "V_o_max": float(np.nanmax(V_o)) if np.any(np.isfinite(V_o)) else None})
     return rows

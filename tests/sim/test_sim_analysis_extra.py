@@ -263,3 +263,63 @@ def test_plots_never_compare_a_vehicle_kind_to_a_string():
     literals = [node.value for node in ast.walk(tree)
                 if isinstance(node, ast.Constant) and node.value in VEHICLE_CLASSES]
     assert literals == []
+
+
+def test_ellipse_projection_is_the_shadow_of_the_ellipsoid():
+    """Each boundary point z of the projection onto S is the S-part of a point of the
+    ellipsoid's surface, and the projection's support equals the ellipsoid's."""
+    from sim.analysis import ellipse_projection
+
+    rng = np.random.default_rng(3)
+    M = rng.normal(size=(5, 5))
+    P = M @ M.T + 0.5 * np.eye(5)
+    alpha, S = 0.7, [1, 3]
+    z = ellipse_projection(P, alpha, S, n_points=64)
+    np.testing.assert_allclose(z[0], z[-1], atol=1e-12)
+    P_inv = np.linalg.inv(P)
+    lift = P_inv[:, S] @ np.linalg.inv(P_inv[np.ix_(S, S)])
+    d = z @ lift.T
+    np.testing.assert_allclose(d[:, S], z, atol=1e-12)
+    np.testing.assert_allclose(np.einsum("ni,ij,nj->n", d, P, d), alpha**2, rtol=1e-10)
+    c = np.array([0.6, -0.8])
+    support = alpha * np.sqrt(c @ P_inv[np.ix_(S, S)] @ c)
+    assert np.max(z @ c) == pytest.approx(support, rel=1e-3)
+    with pytest.raises(ValueError, match="dims"):
+        ellipse_projection(P, alpha, [0, 1, 2])
+
+
+def test_terminal_trajectories_stay_in_the_set_and_decay_at_kappa():
+    """From the set of Lemma 1 the nonlinear closed loop stays inside (V_f / alpha^2 <= 1);
+    near the steady state, where the model is linear, V_f decays at least like exp(-2 kappa t)
+    (the shifted Lyapunov equation)."""
+    from ltv_mpc.models import Quadcopter
+    from sim.analysis import terminal_trajectories
+    from sim.scenario import DEFAULT_Q, DEFAULT_R
+    from terminal_sets import compute_terminal_ingredients
+
+    model = Quadcopter()
+    ti = compute_terminal_ingredients(model, np.diag(DEFAULT_Q[model.kind]),
+                                      np.diag(DEFAULT_R[model.kind]))
+    tr = terminal_trajectories(model, ti, n_points=8, duration=2.0, dt=0.02)
+    assert tr.d.shape == (101, 8, model.nx) and tr.alpha == ti.alpha_bar
+    np.testing.assert_allclose(np.sort(tr.V_ratio[0])[-4:], 1.0, rtol=1e-9)
+    assert np.max(tr.V_ratio) <= 1.0 + 1e-9
+    assert np.all(tr.V_ratio[-1] < 0.5 * tr.V_ratio[0])
+    small = terminal_trajectories(model, ti, alpha=1e-5 * ti.alpha_bar, n_points=6,
+                                  duration=1.0, dt=0.01)
+    bound = small.V_ratio[0] * np.exp(-2 * ti.kappa * small.t)[:, None]
+    assert np.all(small.V_ratio <= bound * (1 + 1e-4))
+
+
+def test_terminal_policy_table_reads_alpha_against_alpha_bar():
+    from sim.analysis import POLICY_COLUMNS, terminal_policy_table
+
+    agents = [{"alpha_max": 2.0, "alpha_bar": 0.5, "alpha_exceeds_steps": 3}]
+    result = SimpleNamespace(
+        summary=_summary(terminal="ellipsoid", alpha_policy="lemma2", agents=agents,
+                         terminal_violated_steps=1),
+        arrays={"agent0_V_o": np.array([0.02, np.nan, 0.4])})
+    (row,) = terminal_policy_table([result])
+    assert tuple(row) == POLICY_COLUMNS
+    assert row["alpha_max_ratio"] == 4.0 and row["V_o_max"] == pytest.approx(0.4)
+    assert row["theta_updates"] == 4 and row["alpha_exceeds_steps"] == 3
