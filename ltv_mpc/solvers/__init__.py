@@ -1,15 +1,14 @@
 """QP solver backends behind one interface, looked up by name."""
 
-from ltv_mpc.solvers.base import (
-    Backend,
-    SolveResult,
-    SolveStatus,
+from ltv_mpc.solvers.base import Backend, BackendInfo, SolveResult, SolveStatus
+from ltv_mpc.solvers.registry import (
     available_backends,
     backend_info,
     known_backends,
     make_backend,
-    vehicle_settings,
+    model_settings,
+    register,
 )
 
-__all__ = ["Backend", "SolveResult", "SolveStatus", "available_backends", "backend_info",
-           "known_backends", "make_backend", "vehicle_settings"]
+__all__ = ["Backend", "BackendInfo", "SolveResult", "SolveStatus", "available_backends",
+           "backend_info", "known_backends", "make_backend", "model_settings", "register"]
