@@ -13,7 +13,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
-import control
 import numpy as np
 import scipy.linalg
 
@@ -130,6 +129,8 @@ def stabilizability(model: Model, dt: float | None = None) -> Stabilizability:
 def lqr_gain(model: Model, Q: FloatArray, R: FloatArray) -> FloatArray:
     """LQR gain with the convention ``u = K (x - x_bar)`` (python-control's ``-K``)."""
     A, B = steady_state_linearization(model)
+    import control  # on use: its import costs seconds, and cached ingredients never need it
+
     K, _, _ = control.lqr(A, B, Q, R)
     return -np.asarray(K, dtype=float)
 
@@ -165,5 +166,7 @@ def discrete_riccati_weight(model: Model, Q: FloatArray, R: FloatArray,
 
     x_bar, u_bar = model.steady_state(np.zeros(3))
     Ad, Bd, _ = linearize(model, x_bar[None, :], u_bar[None, :], dt)
+    import control  # on use, as in lqr_gain
+
     K, P, _ = control.dlqr(Ad[0], Bd[0], dt * Q, dt * R)
     return np.asarray(P, dtype=float), -np.asarray(K, dtype=float)
