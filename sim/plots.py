@@ -38,19 +38,15 @@ import numpy as np
 from matplotlib.figure import Figure
 from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
-from ltv_mpc.errors import LtvMpcError, bad_value
-from ltv_mpc.models import Boat, Model, Quadcopter
+from ltv_mpc.errors import LtvMpcError
 from ltv_mpc.models.base import FloatArray
+from ltv_mpc.models.registry import vehicle_class
 from sim.results import LoadedRun, load_run
 from sim.scenario import Scenario, load_scenario
 
 logger = logging.getLogger(__name__)
 
 FILES = ("topview.png", "perspective.png", "theta.png", "alpha.png", "messages.png")
-
-#: Vehicle classes by the ``kind`` a run records for each agent (``trajectories.npz``
-#: ``kinds``), built from the classes' own ``kind`` attributes.
-VEHICLE_CLASSES: dict[str, type[Model]] = {cls.kind: cls for cls in (Quadcopter, Boat)}
 
 #: ``Model.role`` of a vehicle that carries the landing platform.
 PLATFORM_ROLE = "platform"
@@ -94,18 +90,15 @@ class AgentStyle:
 def agent_styles(kinds: Sequence[str]) -> list[AgentStyle]:
     """One :class:`AgentStyle` per recorded vehicle kind, in agent order.
 
+    The class comes from :func:`ltv_mpc.models.registry.vehicle_class` (a registered name or
+    ``"package.module:ClassName"``).
+
     Raises
     ------
     ConfigError
-        If a kind has no vehicle class in :data:`VEHICLE_CLASSES`.
+        If a kind names no vehicle class.
     """
-    classes = []
-    for i, kind in enumerate(kinds):
-        cls = VEHICLE_CLASSES.get(str(kind))
-        if cls is None:
-            raise bad_value(f"kinds[{i}]", str(kind),
-                            f"a vehicle kind among {', '.join(sorted(VEHICLE_CLASSES))}")
-        classes.append(cls)
+    classes = [vehicle_class(str(kind), field=f"kinds[{i}]") for i, kind in enumerate(kinds)]
     shared = Counter(cls.label for cls in classes)
     cycle = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     return [AgentStyle(index=i, kind=str(kind), role=cls.role, colour=cycle[i % len(cycle)],

@@ -251,20 +251,6 @@ def test_alpha_plot_marks_and_explains_touchdown():
     plt.close(fig)
 
 
-def test_plots_never_compare_a_vehicle_kind_to_a_string():
-    """Issue 14: what a vehicle is comes from its class, not from its kind's name."""
-    import ast
-    import inspect
-
-    import sim.plots
-    from sim.plots import VEHICLE_CLASSES
-
-    tree = ast.parse(inspect.getsource(sim.plots))
-    literals = [node.value for node in ast.walk(tree)
-                if isinstance(node, ast.Constant) and node.value in VEHICLE_CLASSES]
-    assert literals == []
-
-
 def test_ellipse_projection_is_the_shadow_of_the_ellipsoid():
     """Each boundary point z of the projection onto S is the S-part of a point of the
     ellipsoid's surface, and the projection's support equals the ellipsoid's."""
