@@ -245,14 +245,12 @@ def test_slow_steps_are_counted_and_warned_about(short, tmp_path, capfd, monkeyp
                           "sampling period dt = 100 ms (2 of 2 steps missed the deadline")
 
 
-def test_a_run_without_steps_exits_1_and_says_why(tmp_path, capfd):
+def test_a_run_without_steps_is_refused_before_it_starts(tmp_path, capfd):
+    """A duration shorter than dt would be a run of zero steps: one line, exit 2, no folder."""
     path = tmp_path / "empty.toml"
     path.write_text(SHORT.replace("duration = 0.3", "duration = 0.04"))
     rc = main(["simulate", str(path), "--out", str(tmp_path / "run"), "--quiet", "--json", "-"])
     captured = capfd.readouterr()
-    if rc == 2 and "duration" in captured.err:
-        pytest.skip("the scenario validation refuses a duration shorter than dt")
-    assert rc == 1
-    summary = json.loads(captured.out)
-    assert summary["complete"] is False and summary["steps"] == 0
-    assert captured.err.startswith("ltv-mpc: run incomplete: no steps: duration 0.04 s")
+    assert rc == 2 and captured.out == ""
+    assert captured.err.count("\n") == 1 and "duration" in captured.err
+    assert not (tmp_path / "run" / "summary.json").exists()

@@ -190,17 +190,12 @@ def test_a_run_stopped_before_its_first_step_is_not_complete(tmp_path):
     assert run.summary["rendezvous_time"] is None and "None" not in run.status
 
 
-def test_a_zero_step_run_is_not_complete_with_reason_none(tmp_path):
+def test_a_zero_step_scenario_cannot_be_built():
+    """A zero-step run cannot reach the runner: the scenario refuses it, naming duration."""
     from ltv_mpc.errors import ConfigError
 
-    try:
-        scenario = builtin("nominal").replace(duration=0.04)
-    except ConfigError:
-        pytest.skip("the scenario validation refuses a duration shorter than dt")
-    summary = runner.run_scenario(scenario, out_dir=tmp_path).summary
-    assert summary["complete"] is False and summary["steps"] == 0
-    assert summary["incomplete_reason"].startswith("no steps: duration 0.04 s")
-    assert "None" not in summary["failure_reason"]
+    with pytest.raises(ConfigError, match="duration"):
+        builtin("nominal").replace(duration=0.04)
 
 
 def test_an_ignored_signal_stays_ignored(default_handlers):
