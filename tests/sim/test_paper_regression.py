@@ -1,0 +1,33 @@
+"""The paper's three scenarios give the results they gave before the redesign.
+
+Reference values: ``ltv-mpc simulate NAME --no-plots --json -`` on commit 767827a (the last
+commit before the library redesign of issues 13-18), osqp. What must not move: θ updates,
+messages, rendezvous and touchdown times (exact: they are sample times), the landing offset
+(within 1 mm; the plant's RK4 now shares the controller's arithmetic, which moves the offset
+by less than 1e-9 m).
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from sim.runner import run_scenario
+from sim.scenario import builtin
+
+#: name: (theta updates, messages sent, rendezvous time s, touchdown time s, landing offset m)
+REFERENCE = {
+    "nominal": (0, 0, 3.3, 3.5, 0.045196757676160916),
+    "wind": (22, 22, 6.6, 6.7, 0.005266577894659455),
+    "wind-no-terminal": (24, 24, 6.7, 6.8, 0.003906559360703626),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(REFERENCE))
+def test_paper_scenario_unchanged(name: str) -> None:
+    s = run_scenario(builtin(name)).summary
+    updates, messages, rendezvous, touchdown, offset = REFERENCE[name]
+    assert (s["theta_updates"], s["messages_sent"]) == (updates, messages)
+    assert s["rendezvous"] and s["rendezvous_time"] == pytest.approx(rendezvous, abs=1e-9)
+    assert s["landed"] and s["touchdown_time"] == pytest.approx(touchdown, abs=1e-9)
+    assert s["landing_offset_xy"] == pytest.approx(offset, abs=1e-3)
