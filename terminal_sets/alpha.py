@@ -33,7 +33,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
-import scipy.optimize
 
 from ltv_mpc.models.base import FloatArray, Model
 from terminal_sets.ellipsoid import whitening
@@ -260,6 +259,8 @@ def max_decrease(problem: DecreaseProblem, radius: float, *, seed: int = 0,
     best_value, best_d = float(h[order[0]]), Z[order[0]] @ W_inv.T
     r_min2 = (1e-3 * radius) ** 2
 
+    from scipy.optimize import minimize  # on use (a cache miss): its import slows start-up
+
     def objective(z: FloatArray) -> tuple[float, FloatArray]:
         value, grad = problem.value_and_gradient(W_inv @ z)
         return -value, -(W_inv.T @ grad)
@@ -269,7 +270,7 @@ def max_decrease(problem: DecreaseProblem, radius: float, *, seed: int = 0,
         {"type": "ineq", "fun": lambda z: z @ z - r_min2, "jac": lambda z: 2.0 * z},
     ]
     for k in order[:n_starts]:
-        res = scipy.optimize.minimize(objective, Z[k], jac=True, method="SLSQP",
+        res = minimize(objective, Z[k], jac=True, method="SLSQP",
                                       constraints=constraints,
                                       options={"maxiter": 200, "ftol": 1e-12})
         z = res.x * min(1.0, radius / max(float(np.linalg.norm(res.x)), 1e-300))

@@ -20,7 +20,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.optimize
 from numpy.typing import NDArray
 
 from ltv_mpc.discretize import rk4_batch
@@ -282,6 +281,8 @@ def check_inner_polytope(P: FloatArray, polytope: InnerPolytope, facets_per_pair
 
 
 def _lp_support(c: FloatArray, H: FloatArray, h: FloatArray) -> float:
+    import scipy.optimize  # on use: its import slows every start-up
+
     res = scipy.optimize.linprog(-c, A_ub=H, b_ub=h, bounds=(None, None), method="highs")
     if res.status != 0:
         raise RuntimeError(f"support LP failed: {res.message}")
