@@ -29,6 +29,7 @@ import os
 import socket
 import time
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import IO, Any
 
@@ -37,9 +38,8 @@ import numpy as np
 from ltv_mpc.models.base import FloatArray
 from sim.agent import AgentReport
 from sim.channel import Message
+from sim.records import TIMING_KEYS, RunLog
 
-TIMING_KEYS = ("linearize", "assemble", "solve", "in_solver", "predict", "total", "trigger",
-               "agent")
 
 
 def _jsonable(value: Any) -> Any:
@@ -122,6 +122,9 @@ class StepWriter:
 
 class Trace:
     """Per-step arrays of a run, collected in memory and saved to ``trajectories.npz``.
+
+    Readers use the typed view of these arrays, :class:`sim.records.RunLog`
+    (``RunLog.from_arrays``); the keys are listed here for the file format.
 
     Keys (``i`` the agent index, ``K`` the number of steps, ``N`` the horizon in steps):
     ``t`` (K + 1,), ``kinds`` (M,) strings; per agent ``agent{i}_x`` (K + 1, nx),
@@ -304,7 +307,8 @@ class LoadedRun:
     """A run directory read back: summary, per-step records and arrays.
 
     ``status`` is :func:`run_status` of the summary; ``torn`` says whether the last line of
-    ``steps.jsonl`` was cut short (it is left out of ``steps``).
+    ``steps.jsonl`` was cut short (it is left out of ``steps``); :attr:`log` is the typed view
+    of ``arrays``.
     """
 
     path: Path
@@ -313,6 +317,17 @@ class LoadedRun:
     arrays: dict[str, np.ndarray]
     status: str = "complete"
     torn: bool = False
+
+    @cached_property
+    def log(self) -> RunLog:
+        """The arrays as a :class:`sim.records.RunLog` (built on first use).
+
+        Raises
+        ------
+        sim.records.RunRecordError
+            If the arrays are not a run record (e.g. the run has no ``trajectories.npz``).
+        """
+        return RunLog.from_arrays(self.arrays)
 
 
 def load_run(path: str | Path) -> LoadedRun:

@@ -36,6 +36,7 @@ import sys
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -49,6 +50,7 @@ from sim.channel import Channel, Message, PeriodicBaseline
 from sim.disturbances import AgentDisturbance, Gust, Term, Wind
 from sim.faults import inject_faults
 from sim.plant import plant_step
+from sim.records import RunLog
 from sim.rendezvous import ThetaSet, initial_theta, on_platform
 from sim.scenario import AgentSpec, Scenario, dumps, initial_state
 
@@ -78,7 +80,8 @@ class RunResult:
     summary
         The summary (also ``summary.json``).
     arrays
-        The arrays of :class:`sim.results.Trace` (also ``trajectories.npz``).
+        The arrays of :class:`sim.results.Trace` (also ``trajectories.npz``); :attr:`log` is
+        their typed view, a :class:`sim.records.RunLog`.
     messages
         Every message sent, in order.
     out_dir
@@ -90,6 +93,11 @@ class RunResult:
     arrays: dict[str, np.ndarray]
     messages: tuple[Message, ...]
     out_dir: Path | None
+
+    @cached_property
+    def log(self) -> RunLog:
+        """The arrays as a :class:`sim.records.RunLog` (built on first use)."""
+        return RunLog.from_arrays(self.arrays)
 
 
 def build_disturbances(scenario: Scenario, models: list[Model]) -> list[AgentDisturbance]:
