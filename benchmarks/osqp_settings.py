@@ -134,8 +134,9 @@ def _wind(settings: dict[str, Any], agent: str, scenario: Any) -> dict[str, Any]
 
     i = [a.kind for a in scenario.agents].index(agent)
     run = run_scenario(scenario, solver="osqp", settings_by_kind={agent: settings})
-    t = np.asarray(run.arrays[f"agent{i}_timing_agent"][1:], dtype=float)
-    it = np.asarray(run.arrays[f"agent{i}_iterations"][1:])
+    trace = run.log.agent(i)
+    t = np.asarray(trace.timing.agent[1:], dtype=float)
+    it = np.asarray(trace.iterations[1:])
     return {"median_ms": float(np.median(t)), "p99_ms": float(np.percentile(t, 99)),
             "max_ms": float(t.max()), "iterations_median": float(np.median(it)),
             "iterations_max": int(it.max()), "iterations_total": int(it.sum()),

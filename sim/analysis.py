@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from sim.records import RunLog
 from sim.scenario import Scenario, WindSpec
 
 #: Columns of :func:`summary_table`.
@@ -38,32 +39,29 @@ def format_table(rows: Sequence[Mapping[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def theta_update_counts(arrays: Mapping[str, np.ndarray]) -> dict[int, int]:
-    """Theta updates (= messages) per sender index."""
-    senders = np.asarray(arrays["msg_sender"], dtype=int)
-    n = len(arrays["kinds"])
-    return {i: int(np.sum(senders == i)) for i in range(n)}
+def theta_update_counts(log: RunLog) -> dict[int, int]:
+    """Theta updates (= messages) per sender index, from a run's :class:`~sim.records.RunLog`."""
+    senders = np.asarray(log.messages.sender, dtype=int)
+    return {i: int(np.sum(senders == i)) for i in range(len(log.agents))}
 
 
-def theta_history(arrays: Mapping[str, np.ndarray], agent: int = 0) -> tuple[np.ndarray,
-                                                                             np.ndarray]:
+def theta_history(log: RunLog, agent: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """``(t, theta)`` as held by ``agent`` at each step, shapes (K,), (K, 3)."""
-    return np.asarray(arrays["t"][:-1]), np.asarray(arrays[f"agent{agent}_theta"])
+    return np.asarray(log.t[:-1]), np.asarray(log.agent(agent).theta)
 
 
-def max_theta_excursion(arrays: Mapping[str, np.ndarray], theta0: Sequence[float]) -> float:
+def max_theta_excursion(log: RunLog, theta0: Sequence[float]) -> float:
     """Largest ``||theta - theta(t0)||`` over the messages sent, in metres (0 without any)."""
-    th = np.asarray(arrays["msg_theta"], dtype=float).reshape(-1, 3)
+    th = np.asarray(log.messages.theta, dtype=float).reshape(-1, 3)
     if th.size == 0:
         return 0.0
     return float(np.max(np.linalg.norm(th - np.asarray(theta0, dtype=float), axis=1)))
 
 
-def drift(arrays: Mapping[str, np.ndarray], reference: Mapping[str, np.ndarray],
-          agent: int = 0) -> float:
+def drift(log: RunLog, reference: RunLog, agent: int = 0) -> float:
     """Largest xy distance between an agent's path and a reference run's, same times (m)."""
-    x = np.asarray(arrays[f"agent{agent}_x"])
-    r = np.asarray(reference[f"agent{agent}_x"])
+    x = np.asarray(log.agent(agent).x)
+    r = np.asarray(reference.agent(agent).x)
     n = min(len(x), len(r))
     return float(np.max(np.linalg.norm(x[:n, :2] - r[:n, :2], axis=1)))
 
@@ -128,7 +126,7 @@ def paper_table(results: Iterable[Any], digits: int = 3) -> list[dict[str, Any]]
     rows = []
     for r in results:
         s = r.summary
-        v = np.asarray(r.arrays.get("agent0_V_o", [np.nan]), dtype=float)
+        v = np.asarray(r.log.agent(0).V_o, dtype=float)
         rows.append({"scenario": s["scenario"],
                      "theta_t0": _rounded(s["theta_initial"], digits),
                      "theta_final": _rounded(s["theta_final"], digits),
@@ -377,7 +375,7 @@ def terminal_policy_table(results: Iterable[Any], agent: int = 0) -> list[dict[s
     for r in results:
         s = r.summary
         a = s["agents"][agent]
-        V_o = np.asarray(r.arrays.get(f"agent{agent}_V_o", [np.nan]), dtype=float)
+        V_o = np.asarray(r.log.agent(agent).V_o, dtype=float)
         rows.append({"scenario": s["scenario"], "terminal": s["terminal"],
                      "alpha_policy": s["alpha_policy"], "theta_updates": s["theta_updates"],
                      "alpha_max_ratio": float(a["alpha_max"] / a["alpha_bar"]),

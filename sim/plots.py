@@ -108,7 +108,7 @@ def agent_styles(kinds: Sequence[str]) -> list[AgentStyle]:
 
 
 def _styles(run: LoadedRun) -> list[AgentStyle]:
-    return agent_styles([str(k) for k in run.arrays["kinds"]])
+    return agent_styles(list(run.log.kinds))
 
 
 @dataclass(frozen=True)
@@ -133,7 +133,7 @@ def platform_pose(run: LoadedRun) -> tuple[FloatArray, float] | None:
     (touchdown, when the run ended there), or ``None`` without a platform vehicle."""
     for st in _styles(run):
         if st.role == PLATFORM_ROLE:
-            x = _last_finite(np.asarray(run.arrays[f"agent{st.index}_x"], dtype=float))
+            x = _last_finite(np.asarray(run.log.agent(st.index).x, dtype=float))
             heading = 0.0 if st.heading_index is None else float(x[st.heading_index])
             return st.outputs(x[None, :])[0, :2], heading
     return None
@@ -149,7 +149,7 @@ def platform_corners(centre_xy: FloatArray, heading: float, size: float) -> Floa
 
 def _theta_path(run: LoadedRun) -> FloatArray:
     th0 = np.asarray(run.summary["theta_initial"], dtype=float)
-    msgs = np.asarray(run.arrays.get("msg_theta", np.zeros((0, 3))), dtype=float).reshape(-1, 3)
+    msgs = np.asarray(run.log.messages.theta, dtype=float).reshape(-1, 3)
     return np.vstack([th0[None, :], msgs])
 
 
@@ -162,15 +162,15 @@ def _save(fig: Figure, path: Path, tight: bool = True) -> None:
 
 def topview_figure(run: LoadedRun, scenario: Scenario | None = None) -> Figure:
     """Top view with actual and t0-predicted paths, theta and the platform at touchdown."""
-    a = run.arrays
+    log = run.log
     fig, ax = plt.subplots(figsize=(6, 5))
     for st in _styles(run):
-        y = st.outputs(a[f"agent{st.index}_x"])
+        trace = log.agent(st.index)
+        y = st.outputs(trace.x)
         ax.plot(y[:, 0], y[:, 1], "-", color=st.colour, label=f"{st.label} actual")
-        pred = a.get(f"agent{st.index}_pred0_outputs")
-        if pred is not None:
-            ax.plot(pred[:, 0], pred[:, 1], "--", color=st.colour, alpha=0.7,
-                    label=f"{st.label} predicted at t0")
+        pred = trace.pred0_outputs
+        ax.plot(pred[:, 0], pred[:, 1], "--", color=st.colour, alpha=0.7,
+                label=f"{st.label} predicted at t0")
         ax.plot(y[0, 0], y[0, 1], "o", color=st.colour)
     th0 = np.asarray(run.summary["theta_initial"])
     thf = np.asarray(run.summary["theta_final"])
@@ -192,14 +192,14 @@ def topview_figure(run: LoadedRun, scenario: Scenario | None = None) -> Figure:
 
 def perspective_figure(run: LoadedRun, scenario: Scenario | None = None) -> Figure:
     """3D paths, the platform at touchdown, theta, and wind arrows where the wind acts."""
-    a = run.arrays
+    log = run.log
     geometry = _platform_geometry(scenario)
     fig = plt.figure(figsize=(7, 5.5))
     ax: Any = fig.add_subplot(projection="3d")
-    t = a["t"]
+    t = log.t
     styles = _styles(run)
     for st in styles:
-        y = st.outputs(a[f"agent{st.index}_x"])
+        y = st.outputs(log.agent(st.index).x)
         ax.plot(y[:, 0], y[:, 1], y[:, 2], color=st.colour, label=st.label)
     pose = platform_pose(run)
     if pose is not None:
@@ -216,9 +216,10 @@ def perspective_figure(run: LoadedRun, scenario: Scenario | None = None) -> Figu
     thf = np.asarray(run.summary["theta_final"], dtype=float)
     ax.plot([th0[0]], [th0[1]], [th0[2]], "kx", ms=9, label="theta(t0)")
     ax.plot([thf[0]], [thf[1]], [thf[2]], "k+", ms=12, mew=2, label="theta final")
-    for agent, start, stop, acc in zip(a["wind_agent"], a["wind_start"], a["wind_stop"],
-                                       a["wind_acceleration"], strict=True):
-        y = styles[int(agent)].outputs(a[f"agent{int(agent)}_x"])
+    winds = log.winds
+    for agent, start, stop, acc in zip(winds.agent, winds.start, winds.stop,
+                                       winds.acceleration, strict=True):
+        y = styles[int(agent)].outputs(log.agent(int(agent)).x)
         idx = np.nonzero((t[:-1] >= start - 1e-9) & (t[:-1] < stop - 1e-9))[0][::2]
         if idx.size == 0:
             continue
@@ -238,12 +239,12 @@ def perspective_figure(run: LoadedRun, scenario: Scenario | None = None) -> Figu
 
 def theta_figure(run: LoadedRun, scenario: Scenario | None = None) -> Figure:
     """theta(t) per component, as held by each agent during the negotiation."""
-    a = run.arrays
-    t = a["t"][:-1]
-    neg = a["negotiating"]
+    log = run.log
+    t = log.t[:-1]
+    neg = log.negotiating
     fig, axes = plt.subplots(3, 1, sharex=True, figsize=(6, 5))
     for st in _styles(run):
-        th = np.where(neg[:, None], a[f"agent{st.index}_theta"], np.nan)
+        th = np.where(neg[:, None], log.agent(st.index).theta, np.nan)
         for c, ax in enumerate(axes):
             ax.step(t, th[:, c], where="post", color=st.colour,
                     ls="-" if st.index == 0 else "--", label=f"held by {st.label}")
@@ -278,18 +279,19 @@ def alpha_note(run: LoadedRun) -> str:
 
 def alpha_figure(run: LoadedRun, scenario: Scenario | None = None) -> Figure:
     """alpha_i(t) against alpha_bar_i; hard-terminal misses, rendezvous, touchdown marked."""
-    a = run.arrays
+    log = run.log
     s = run.summary
-    t = a["t"]
+    t = log.t
     fig, ax = plt.subplots(figsize=(6.5, 4.2))
     for st in _styles(run):
-        alpha = a[f"agent{st.index}_alpha"]
+        trace = log.agent(st.index)
+        alpha = trace.alpha
         # held over the last period, up to the final sample (touchdown, when there was one)
         ax.stairs(alpha, t[: len(alpha) + 1], baseline=None, color=st.colour,
                   label=f"alpha {st.label}")
-        ax.axhline(float(a[f"agent{st.index}_alpha_bar"]), color=st.colour, ls=":",
+        ax.axhline(trace.alpha_bar, color=st.colour, ls=":",
                    label=f"alpha_bar {st.label}")
-        miss = ~a[f"agent{st.index}_hard_satisfied"]
+        miss = ~trace.hard_satisfied
         if np.any(miss):
             ax.plot(t[:-1][miss], alpha[miss], "x", color=st.colour,
                     label=f"hard miss {st.label}")
@@ -312,17 +314,17 @@ def alpha_figure(run: LoadedRun, scenario: Scenario | None = None) -> Figure:
 
 def messages_figure(run: LoadedRun, scenario: Scenario | None = None) -> Figure:
     """Message timeline per sender, with the counts of the periodic baseline."""
-    a = run.arrays
+    log = run.log
     fig, ax = plt.subplots(figsize=(6, 2.8))
     styles = _styles(run)
     for st in styles:
-        mask = a["msg_sender"] == st.index
-        ax.plot(a["msg_t"][mask], np.full(int(mask.sum()), st.index), "|", ms=14,
-                color=st.colour, label=f"{st.label}: {int(mask.sum())} sent")
+        sent = log.messages.from_agent(st.index)
+        ax.plot(sent.t, np.full(len(sent), st.index), "|", ms=14,
+                color=st.colour, label=f"{st.label}: {len(sent)} sent")
     s = run.summary
     ax.set_yticks([st.index for st in styles], [st.label for st in styles])
     ax.set_ylim(-0.7, len(styles) - 0.3)
-    ax.set_xlim(0, float(a["t"][-1]))
+    ax.set_xlim(0, float(log.t[-1]))
     ax.set_xlabel("t [s]")
     ax.set_title(f"{s['scenario']}: {s['messages_sent']} messages vs "
                  f"{s['messages_periodic']} periodic")

@@ -41,7 +41,6 @@ from sim.channel import Message
 from sim.records import TIMING_KEYS, RunLog
 
 
-
 def _jsonable(value: Any) -> Any:
     if isinstance(value, np.ndarray):
         return value.tolist()

@@ -32,3 +32,45 @@ def quad_setup():
 def boat_setup():
     model = Boat()
     return model, Q_BOAT, R_BOAT, fast_ingredients(model, Q_BOAT, R_BOAT, 1.2111)
+
+
+def _blank_run_arrays(kinds, steps, horizon_steps=4):
+    """The arrays of a run record of ``steps`` steps with every value zero (``False``,
+    ``"solved"``), the dimensions taken from each kind's vehicle class; tests overwrite the
+    entries they check and read them back through :class:`sim.records.RunLog`."""
+    from ltv_mpc.models.registry import vehicle_class
+    from sim.records import STEP_FIELDS, TIMING_KEYS
+
+    K = steps
+    flags = {"alpha_exceeds", "triggered", "updated", "stop_met", "fallback",
+             "warm_start_reset", "hard_satisfied"}
+    arrays = {"t": np.arange(K + 1) * 0.1, "kinds": np.array(list(kinds)),
+              "negotiating": np.zeros(K, dtype=bool), "theta_disagreement": np.zeros(K),
+              "msg_step": np.zeros(0, dtype=int), "msg_sender": np.zeros(0, dtype=int),
+              "msg_t": np.zeros(0), "msg_theta": np.zeros((0, 3)),
+              "wind_agent": np.zeros(0, dtype=int), "wind_start": np.zeros(0),
+              "wind_stop": np.zeros(0), "wind_acceleration": np.zeros((0, 3))}
+    for i, kind in enumerate(kinds):
+        model = vehicle_class(kind)()
+        shapes = {"x": (K + 1, model.nx), "u": (K, model.nu), "theta": (K, 3),
+                  "y_hat_T": (K, 3), "disturbance": (K, model.nx)}
+        for name in STEP_FIELDS:
+            if name in flags:
+                arrays[f"agent{i}_{name}"] = np.zeros(K, dtype=bool)
+            elif name == "status":
+                arrays[f"agent{i}_{name}"] = np.full(K, "solved")
+            elif name == "iterations":
+                arrays[f"agent{i}_{name}"] = np.zeros(K, dtype=int)
+            else:
+                arrays[f"agent{i}_{name}"] = np.zeros(shapes.get(name, (K,)))
+        for phase in TIMING_KEYS:
+            arrays[f"agent{i}_timing_{phase}"] = np.zeros(K)
+        arrays[f"agent{i}_alpha_bar"] = np.array(1.0)
+        arrays[f"agent{i}_pred0_outputs"] = np.zeros((horizon_steps + 1, 3))
+    return arrays
+
+
+@pytest.fixture(scope="session")
+def blank_run_arrays():
+    """:func:`_blank_run_arrays`: ``blank_run_arrays(kinds, steps) -> dict`` of a run."""
+    return _blank_run_arrays

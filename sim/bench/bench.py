@@ -69,6 +69,7 @@ from sim.bench.baselines import (
 )
 from sim.bench.tail import TAIL_FLAGS, pooled_tail
 from sim.cli.argtypes import int_at_least
+from sim.records import RunLog
 
 logger = logging.getLogger(__name__)
 
@@ -209,31 +210,32 @@ def default_backends(quick: bool) -> tuple[str, ...]:
 
 
 # -- measurements -----------------------------------------------------------------------------
-def _agent_record(runs: list[dict[str, np.ndarray]], i: int, kind: str, backend: str,
+def _agent_record(runs: list[RunLog], i: int, kind: str, backend: str,
                   model: Model, spec: Any, dt: float, budget_ms: float,
                   landed: bool | None, loop: str,
                   flags: list[dict[str, np.ndarray]] | None = None) -> dict[str, Any]:
-    """Agent ``i``'s record over the repeats of the scenario run (their arrays, ``runs``).
+    """Agent ``i``'s record over the repeats of the scenario run (their records, ``runs``).
 
     Step statistics pool the repeats, each one's first step (the cold start) excluded; when the
     repeats made the same ADMM iterations at every step (the run is deterministic) the per-step
     minimum over them gives ``step_ms_min_of_repeats``. Cost and iterations are the first run's.
     ``flags`` (per repeat, the arrays of :data:`sim.bench.tail.TAIL_FLAGS`) classify the tail.
     """
-    arrays = runs[0]
-    steps = [np.asarray(r[f"agent{i}_timing_agent"], dtype=float) for r in runs]
+    traces = [r.agent(i) for r in runs]
+    first = traces[0]
+    steps = [np.asarray(tr.timing.agent, dtype=float) for tr in traces]
     step = steps[0]
     rest = np.concatenate([t[1:] for t in steps])
-    cost = closed_loop_cost(model, arrays[f"agent{i}_x"], arrays[f"agent{i}_u"],
-                            arrays[f"agent{i}_theta"], spec.Q_diagonal, spec.R_diagonal, dt)
-    iters = np.asarray(arrays[f"agent{i}_iterations"], dtype=float)
+    cost = closed_loop_cost(model, first.x, first.u, first.theta, spec.Q_diagonal,
+                            spec.R_diagonal, dt)
+    iters = np.asarray(first.iterations, dtype=float)
     record: dict[str, Any] = {
         "agent": kind, "agent_index": i, "backend": backend, "loop": loop,
         "steps": len(step), "repeats": len(runs),
         "first_step_ms": float(np.median([t[0] for t in steps])) if len(step) else None,
         "step_ms": step_stats(rest),
         "phases_ms": {p: step_stats(np.concatenate(
-            [np.asarray(r[f"agent{i}_timing_{p}"], dtype=float)[1:] for r in runs]))["median"]
+            [np.asarray(tr.timing.phase(p), dtype=float)[1:] for tr in traces]))["median"]
             for p in PHASES},
         "iterations": {"median": float(np.median(iters)), "max": int(np.max(iters))},
         "deadline_misses": deadline_misses(rest, 1e3 * dt, budget_ms),
@@ -242,7 +244,7 @@ def _agent_record(runs: list[dict[str, np.ndarray]], i: int, kind: str, backend:
         "speedup": {}, "cost_gap_pct": {},
         "_samples": rest.tolist(),
     }
-    same = all(np.array_equal(np.asarray(r[f"agent{i}_iterations"]), iters) for r in runs)
+    same = all(np.array_equal(np.asarray(tr.iterations), iters) for tr in traces)
     if same and len(runs) > 1:
         record["step_ms_min_of_repeats"] = step_stats(
             np.min(np.stack([t[1:] for t in steps]), axis=0))
@@ -303,7 +305,7 @@ def scenario_records(cfg: BenchConfig, backend: str, results: list[Any] | None =
     for i, spec in enumerate(s.agents):
         model = make_model(spec.kind)
         agent_flags = [f.agent(i) for f in flags] if flags else None
-        out.append(_agent_record([r.arrays for r in results], i, spec.kind, backend, model,
+        out.append(_agent_record([r.log for r in results], i, spec.kind, backend, model,
                                  spec, s.dt, cfg.budget_ms, landed, "scenario", agent_flags))
     return out
 

@@ -20,6 +20,7 @@ from sim.bench.bench import (
     run_bench,
     step_stats,
 )
+from sim.records import RunLog
 from sim.scenario import load_scenario
 
 
@@ -103,7 +104,7 @@ def test_repeats_pool_and_per_step_minimum() -> None:
     assert rec["phases_ms"]["solve"] == pytest.approx(0.8 * 3.0)
 
 
-def test_scenario_repeats_pool_and_per_step_minimum() -> None:
+def test_scenario_repeats_pool_and_per_step_minimum(blank_run_arrays) -> None:
     """The scenario records pool the repeats of the run and take the per-step minimum."""
     from types import SimpleNamespace
 
@@ -114,17 +115,14 @@ def test_scenario_repeats_pool_and_per_step_minimum() -> None:
                       scaling_steps=3, repeats=2)
 
     def run(agent_ms: list[float], iterations: list[int]) -> SimpleNamespace:
-        arrays: dict[str, np.ndarray] = {}
-        for i, spec in enumerate(scenario.agents):
-            nx, nu = (9, 4) if spec.kind == "quadcopter" else (6, 3)
+        arrays = blank_run_arrays([spec.kind for spec in scenario.agents], len(agent_ms))
+        for i in range(len(scenario.agents)):
             arrays[f"agent{i}_timing_agent"] = np.array(agent_ms)
             for p in PHASES:
                 arrays[f"agent{i}_timing_{p}"] = 0.25 * np.array(agent_ms)
             arrays[f"agent{i}_iterations"] = np.array(iterations)
-            arrays[f"agent{i}_x"] = np.zeros((5, nx))
-            arrays[f"agent{i}_u"] = np.zeros((4, nu))
-            arrays[f"agent{i}_theta"] = np.ones((4, 3))
-        return SimpleNamespace(arrays=arrays, summary={"landed": True})
+            arrays[f"agent{i}_theta"] = np.ones((len(agent_ms), 3))
+        return SimpleNamespace(log=RunLog.from_arrays(arrays), summary={"landed": True})
 
     recs = scenario_records(cfg, "fake", [run([50.0, 1.0, 5.0, 3.0], [9, 3, 2, 2]),
                                           run([60.0, 4.0, 2.0, 3.0], [9, 3, 2, 2])])

@@ -74,6 +74,6 @@ def test_consecutive_fallbacks_reset_the_warm_start_and_say_so(caplog, terminal)
     steps = summary["steps"]
     assert summary["fallback_steps"] == 2 * steps  # every solve of both agents failed
     assert summary["warm_start_resets"] == 2 * (steps // 5)
-    resets = np.flatnonzero(result.arrays["agent0_warm_start_reset"])
+    resets = np.flatnonzero(result.log.agent(0).warm_start_reset)
     np.testing.assert_array_equal(resets, np.arange(4, steps, 5))
     assert "warm start reset" in caplog.text

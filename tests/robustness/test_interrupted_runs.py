@@ -29,8 +29,8 @@ def test_keyboard_interrupt_keeps_every_completed_step(tmp_path):
     assert [r["k"] for r in run.steps] == [0, 1, 2, 3, 4]
     assert run.summary["complete"] is False
     assert run.summary["incomplete_reason"] == "KeyboardInterrupt"
-    assert run.summary["steps"] == 5 and run.arrays["agent0_x"].shape == (6, 9)
-    assert np.all(np.isfinite(run.arrays["agent0_x"]))
+    assert run.summary["steps"] == 5 and run.log.agent(0).x.shape == (6, 9)
+    assert np.all(np.isfinite(run.log.agent(0).x))
     with np.load(tmp_path / "trajectories.npz", allow_pickle=False) as data:
         assert "theta_disagreement" in data.files
 
@@ -48,7 +48,7 @@ def test_error_inside_an_agent_step_saves_the_steps_before(tmp_path, monkeypatch
         runner.run_scenario(builtin("nominal"), out_dir=tmp_path)
     run = load_run(tmp_path)
     assert len(run.steps) == 3 and run.summary["incomplete_reason"] == "RuntimeError: boom"
-    assert run.arrays["agent1_x"].shape == (4, 6) and np.all(np.isfinite(run.arrays["t"]))
+    assert run.log.agent(1).x.shape == (4, 6) and np.all(np.isfinite(run.log.t))
 
 
 def _exploding(tmp_path, monkeypatch):
@@ -78,7 +78,7 @@ def test_non_finite_plant_state_is_a_clear_error_with_data_saved(tmp_path, monke
     run = load_run(tmp_path / "run")
     assert len(run.steps) == 4  # steps 0..3 recorded; the plant diverged in step 3
     assert "SimulationError" in run.summary["incomplete_reason"]
-    x = run.arrays["agent0_x"]
+    x = run.log.agent(0).x
     assert np.all(np.isfinite(x[:-1])) and np.all(np.isnan(x[-1]))
 
 

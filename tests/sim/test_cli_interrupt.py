@@ -73,7 +73,7 @@ def test_sigterm_from_outside_stops_a_run_and_saves_its_steps(tmp_path):
     assert run.summary["incomplete_reason"] == "interrupted by SIGTERM"
     assert run.status == "incomplete: interrupted by SIGTERM"
     assert run.summary["steps"] == len(run.steps) >= 2
-    assert run.arrays["agent0_x"].shape[0] == len(run.steps) + 1
+    assert run.log.agent(0).x.shape[0] == len(run.steps) + 1
     assert err.strip().splitlines()[-1] == (
         f"ltv-mpc: interrupted by SIGTERM ({len(run.steps)} completed steps and an incomplete "
         f"summary are saved in {out})")

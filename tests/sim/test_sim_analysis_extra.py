@@ -29,9 +29,19 @@ def _summary(**extra):
     return base
 
 
-def test_paper_table_rounds_and_reads_V_o_at_t0():
+def _log(blank, **entries):
+    """A two-agent record of len(V_o) steps with the given arrays set."""
+    from sim.records import RunLog
+
+    steps = len(entries.get("agent0_V_o", ()))
+    arrays = blank(("quadcopter", "boat"), steps)
+    arrays.update(entries)
+    return RunLog.from_arrays(arrays)
+
+
+def test_paper_table_rounds_and_reads_V_o_at_t0(blank_run_arrays):
     result = SimpleNamespace(summary=_summary(),
-                             arrays={"agent0_V_o": np.array([0.02, 0.5, 0.1])})
+                             log=_log(blank_run_arrays, agent0_V_o=np.array([0.02, 0.5, 0.1])))
     (row,) = paper_table([result])
     assert tuple(row) == PAPER_COLUMNS
     assert row["theta_t0"] == [-0.667, -0.333, 0.0]
@@ -41,8 +51,8 @@ def test_paper_table_rounds_and_reads_V_o_at_t0():
     assert "| s |" in format_table([row])
 
 
-def test_paper_table_without_V_o_gives_nan():
-    (row,) = paper_table([SimpleNamespace(summary=_summary(), arrays={})])
+def test_paper_table_without_steps_gives_nan(blank_run_arrays):
+    (row,) = paper_table([SimpleNamespace(summary=_summary(), log=_log(blank_run_arrays))])
     assert np.isnan(row["V_o_t0"])
 
 
@@ -134,7 +144,7 @@ def test_run_figures_draws_pngs_of_a_short_run(tmp_path):
 
 # --- sim.plots: what the figures draw, on a synthetic run (no closed loop) -----------------
 
-def _synthetic_run(kinds=("quadcopter", "boat"), heading=0.3):
+def _synthetic_run(blank, kinds=("quadcopter", "boat"), heading=0.3):
     """A run of straight-line paths: landers descend from 5 m to 0, platforms drift in x."""
     from ltv_mpc.models import Boat, Quadcopter
     from sim.results import LoadedRun
@@ -142,7 +152,8 @@ def _synthetic_run(kinds=("quadcopter", "boat"), heading=0.3):
     classes = {Quadcopter.kind: Quadcopter, Boat.kind: Boat}
     K = 10
     t = np.linspace(0.0, 1.0, K + 1)
-    arrays = {"t": t, "kinds": np.array(kinds), "negotiating": np.arange(K) < 6}
+    arrays = blank(kinds, K, horizon_steps=3)
+    arrays.update({"t": t, "negotiating": np.arange(K) < 6})
     for i, kind in enumerate(kinds):
         model = classes[kind]()
         x = np.zeros((K + 1, model.nx))
@@ -172,19 +183,19 @@ def _lines(fig, label):
     return [ln for ax in fig.axes for ln in ax.get_lines() if ln.get_label() == label]
 
 
-def test_perspective_draws_the_platform_at_touchdown_and_theta():
+def test_perspective_draws_the_platform_at_touchdown_and_theta(blank_run_arrays):
     import matplotlib.pyplot as plt
 
     from sim.plots import perspective_figure
     from sim.scenario import builtin
 
-    run = _synthetic_run(heading=0.3)
+    run = _synthetic_run(blank_run_arrays, heading=0.3)
     scenario = builtin("nominal").replace(platform_size=0.8, platform_height=0.25)
     fig = perspective_figure(run, scenario)
     (rim,) = _lines(fig, "platform at touchdown")
     xs, ys, zs = (np.asarray(v, dtype=float) for v in rim.get_data_3d())
     corners = np.column_stack([xs, ys])[:4]
-    boat_xy = run.arrays["agent1_x"][-1, :2]
+    boat_xy = run.log.agent(1).x[-1, :2]
     np.testing.assert_allclose(corners.mean(axis=0), boat_xy, atol=1e-12)
     np.testing.assert_allclose(zs, 0.25)
     edges = np.diff(np.column_stack([xs, ys]), axis=0)
@@ -196,16 +207,16 @@ def test_perspective_draws_the_platform_at_touchdown_and_theta():
     (start,) = _lines(fig, "theta(t0)")
     np.testing.assert_allclose(np.ravel(start.get_data_3d()), run.summary["theta_initial"])
     (path,) = _lines(fig, "theta updates (2)")
-    np.testing.assert_allclose(np.column_stack(path.get_data_3d())[1:], run.arrays["msg_theta"])
+    np.testing.assert_allclose(np.column_stack(path.get_data_3d())[1:], run.log.messages.theta)
     # paths are outputs y = C x: the boat's third state is its heading, drawn at z = 0
     (boat,) = _lines(fig, "boat")
     np.testing.assert_allclose(boat.get_data_3d()[2], 0.0)
     (quad,) = _lines(fig, "quadcopter")
-    np.testing.assert_allclose(quad.get_data_3d()[2], run.arrays["agent0_x"][:, 2])
+    np.testing.assert_allclose(quad.get_data_3d()[2], run.log.agent(0).x[:, 2])
     plt.close(fig)
 
 
-def test_agents_get_distinct_colours_and_labels_from_their_vehicle_class():
+def test_agents_get_distinct_colours_and_labels_from_their_vehicle_class(blank_run_arrays):
     import matplotlib.pyplot as plt
 
     from ltv_mpc import ConfigError
@@ -218,7 +229,7 @@ def test_agents_get_distinct_colours_and_labels_from_their_vehicle_class():
     assert [st.label for st in styles] == [f"{Quadcopter.label} 0", f"{Quadcopter.label} 1",
                                            Boat.label]
     assert [st.role for st in styles] == [Quadcopter.role, Quadcopter.role, Boat.role]
-    fig = perspective_figure(_synthetic_run(kinds=kinds))
+    fig = perspective_figure(_synthetic_run(blank_run_arrays, kinds=kinds))
     colours = [_lines(fig, st.label)[0].get_color() for st in styles]
     assert len(set(colours)) == 3
     plt.close(fig)
@@ -228,12 +239,12 @@ def test_agents_get_distinct_colours_and_labels_from_their_vehicle_class():
         agent_styles((Boat.kind, "car"))
 
 
-def test_alpha_plot_marks_and_explains_touchdown():
+def test_alpha_plot_marks_and_explains_touchdown(blank_run_arrays):
     import matplotlib.pyplot as plt
 
     from sim.plots import alpha_figure
 
-    run = _synthetic_run()
+    run = _synthetic_run(blank_run_arrays)
     fig = alpha_figure(run)
     (touchdown,) = _lines(fig, "touchdown (run ends)")
     np.testing.assert_allclose(touchdown.get_xdata(), 1.0)
@@ -243,7 +254,7 @@ def test_alpha_plot_marks_and_explains_touchdown():
     assert "touchdown (t = 1.0 s)" in note and "rendezvous (t = 0.6 s)" in note
     assert "lemma2" in fig.axes[0].get_title()
     plt.close(fig)
-    unfinished = _synthetic_run()
+    unfinished = _synthetic_run(blank_run_arrays)
     unfinished.summary.update(touchdown_time=None, rendezvous_time=None)
     fig = alpha_figure(unfinished)
     assert not _lines(fig, "touchdown (run ends)")
@@ -297,14 +308,14 @@ def test_terminal_trajectories_stay_in_the_set_and_decay_at_kappa():
     assert np.all(small.V_ratio <= bound * (1 + 1e-4))
 
 
-def test_terminal_policy_table_reads_alpha_against_alpha_bar():
+def test_terminal_policy_table_reads_alpha_against_alpha_bar(blank_run_arrays):
     from sim.analysis import POLICY_COLUMNS, terminal_policy_table
 
     agents = [{"alpha_max": 2.0, "alpha_bar": 0.5, "alpha_exceeds_steps": 3}]
     result = SimpleNamespace(
         summary=_summary(terminal="ellipsoid", alpha_policy="lemma2", agents=agents,
                          terminal_violated_steps=1),
-        arrays={"agent0_V_o": np.array([0.02, np.nan, 0.4])})
+        log=_log(blank_run_arrays, agent0_V_o=np.array([0.02, np.nan, 0.4])))
     (row,) = terminal_policy_table([result])
     assert tuple(row) == POLICY_COLUMNS
     assert row["alpha_max_ratio"] == 4.0 and row["V_o_max"] == pytest.approx(0.4)

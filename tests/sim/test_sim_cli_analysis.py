@@ -14,6 +14,7 @@ from sim.analysis import (
 )
 from sim.cli import main
 from sim.plots import FILES
+from sim.records import RunLog
 from sim.scenario import builtin, loads
 
 
@@ -64,13 +65,15 @@ def test_bad_file_error_names_the_key(tmp_path, capsys):
     assert "agent[0].colour" in err and err.count("\n") == 1
 
 
-def test_analysis_tables_and_counts():
+def test_analysis_tables_and_counts(blank_run_arrays):
     rows = summary_table([{"scenario": "a", "theta_updates": 2, "extra": 1}],
                          columns=("scenario", "theta_updates"))
     assert rows == [{"scenario": "a", "theta_updates": 2}]
     assert "| a | 2 |" in format_table(rows)
-    arrays = {"msg_sender": np.array([0, 0, 1]), "kinds": np.array(["quadcopter", "boat"])}
-    assert theta_update_counts(arrays) == {0: 2, 1: 1}
+    arrays = blank_run_arrays(("quadcopter", "boat"), 3)
+    arrays.update({"msg_step": np.array([0, 1, 1]), "msg_sender": np.array([0, 0, 1]),
+                   "msg_t": np.array([0.0, 0.1, 0.1]), "msg_theta": np.zeros((3, 3))})
+    assert theta_update_counts(RunLog.from_arrays(arrays)) == {0: 2, 1: 1}
 
 
 def test_wind_strength_and_sweep_with_a_stub_runner():

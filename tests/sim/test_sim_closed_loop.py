@@ -42,10 +42,10 @@ def test_nominal_uses_far_fewer_messages_than_periodic(runs):
 
 
 def test_wind_drifts_the_quadcopter_and_renegotiates_theta(runs):
-    nominal = runs["nominal"].arrays
+    nominal = runs["nominal"].log
     for name in ("wind", "wind-no-terminal"):
         r = runs[name]
-        assert drift(r.arrays, nominal) > 3.0
+        assert drift(r.log, nominal) > 3.0
         assert r.summary["theta_updates"] >= 5
         assert r.summary["messages_sent"] < r.summary["messages_periodic"] / 3
 
@@ -53,13 +53,13 @@ def test_wind_drifts_the_quadcopter_and_renegotiates_theta(runs):
 def test_wind_with_terminal_constraints_solves_every_step(runs):
     s = runs["wind"].summary
     assert s["feasible_all_steps"] and s["fallback_steps"] == 0
-    a = runs["wind"].arrays
-    assert set(np.unique(a["agent0_status"])) <= {"solved", "solved_inaccurate"}
+    quad, boat = runs["wind"].log.agents
+    assert set(np.unique(quad.status)) <= {"solved", "solved_inaccurate"}
     # the terminal-constraint status is recorded per step; the hard constraint holds on most
-    hard = a["agent0_hard_satisfied"]
-    assert hard.shape == a["agent0_alpha"].shape
+    hard = quad.hard_satisfied
+    assert hard.shape == quad.alpha.shape
     assert hard.mean() > 0.8
-    assert s["terminal_violated_steps"] == int(np.sum(~hard) + np.sum(~a["agent1_hard_satisfied"]))
+    assert s["terminal_violated_steps"] == int(np.sum(~hard) + np.sum(~boat.hard_satisfied))
 
 
 def test_terminal_constraints_keep_theta_updates_smaller(runs):
@@ -70,9 +70,9 @@ def test_terminal_constraints_keep_theta_updates_smaller(runs):
     the prediction misses theta (V_o); with alpha capped at alpha_bar, terminal constraints also
     cut the number of updates (13 against 23 when last measured; asserted: by a third at least).
     """
-    with_tc = runs["wind"].arrays
-    without = runs["wind-no-terminal"].arrays
-    assert np.nanmax(without["agent0_V_o"]) > 1.5 * np.nanmax(with_tc["agent0_V_o"])
+    with_tc = runs["wind"].log.agent(0)
+    without = runs["wind-no-terminal"].log.agent(0)
+    assert np.nanmax(without.V_o) > 1.5 * np.nanmax(with_tc.V_o)
     assert runs["wind-no-terminal"].summary["theta_updates"] >= runs["wind"].summary[
         "theta_updates"]
     capped = runs["wind-capped"].summary
@@ -81,26 +81,27 @@ def test_terminal_constraints_keep_theta_updates_smaller(runs):
 
 
 def test_lemma2_alpha_is_recorded_and_flagged(runs):
-    a = runs["wind"].arrays
-    alpha = a["agent0_alpha"]
+    quad = runs["wind"].log.agent(0)
+    alpha = quad.alpha
     assert np.all(np.diff(alpha) >= -1e-12)  # lemma 2 only grows alpha
-    assert np.array_equal(a["agent0_alpha_exceeds"], alpha > float(a["agent0_alpha_bar"]))
-    assert a["agent0_alpha_exceeds"].any()
+    assert np.array_equal(quad.alpha_exceeds, alpha > quad.alpha_bar)
+    assert quad.alpha_exceeds.any()
 
 
 def test_sequential_messages_reach_the_other_agent_in_the_same_step(runs):
-    a = runs["wind"].arrays
-    for k, sender, theta in zip(a["msg_step"], a["msg_sender"], a["msg_theta"], strict=True):
+    log = runs["wind"].log
+    msgs = log.messages
+    for k, sender, theta in zip(msgs.step, msgs.sender, msgs.theta, strict=True):
         if sender == 0:
-            np.testing.assert_allclose(a["agent1_theta"][k], theta)
+            np.testing.assert_allclose(log.agent(1).theta[k], theta)
 
 
 def test_run_directory_is_loadable(runs):
     out = runs["wind"].out_dir
     run = load_run(out)
     assert len(run.steps) == run.summary["steps"]
-    assert run.arrays["agent0_x"].shape == (run.summary["steps"] + 1, 9)
-    assert run.arrays["msg_theta"].shape == (run.summary["messages_sent"], 3)
+    assert run.log.agent(0).x.shape == (run.summary["steps"] + 1, 9)
+    assert run.log.messages.theta.shape == (run.summary["messages_sent"], 3)
     assert sum(len(s["messages"]) for s in run.steps) == run.summary["messages_sent"]
     for key in ("scenario", "rendezvous", "rendezvous_time", "landed", "landing_offset_xy",
                 "steps", "theta_initial", "theta_final", "theta_updates", "messages_sent",
@@ -108,17 +109,17 @@ def test_run_directory_is_loadable(runs):
                 "fallback_steps", "max_constraint_violation", "step_ms", "agents"):
         assert key in run.summary
     assert set(run.summary["step_ms"]) == {"median", "p99", "max"}
-    assert max_theta_excursion(run.arrays, run.summary["theta_initial"]) > 0.2
+    assert max_theta_excursion(run.log, run.summary["theta_initial"]) > 0.2
 
 
 def test_parallel_mode_keeps_the_agents_in_agreement():
     r = run_scenario(builtin("wind").replace(mode="parallel", duration=12.0))
-    a = r.arrays
+    quad, boat = r.log.agents
     assert r.summary["rendezvous"] and r.summary["landed"]
     # one step after any message, both agents hold the same theta
-    for k in np.unique(a["msg_step"]):
-        if k + 1 < len(a["agent0_theta"]):
-            np.testing.assert_allclose(a["agent0_theta"][k + 1], a["agent1_theta"][k + 1])
+    for k in np.unique(r.log.messages.step):
+        if k + 1 < len(quad.theta):
+            np.testing.assert_allclose(quad.theta[k + 1], boat.theta[k + 1])
 
 
 def test_solver_settings_reach_every_agent():
