@@ -34,12 +34,12 @@ def boat_setup():
     return model, Q_BOAT, R_BOAT, fast_ingredients(model, Q_BOAT, R_BOAT, 1.2111)
 
 
-def _blank_run_arrays(kinds, steps, horizon_steps=4):
-    """The arrays of a run record of ``steps`` steps with every value zero (``False``,
-    ``"solved"``), the dimensions taken from each kind's vehicle class; tests overwrite the
-    entries they check and read them back through :class:`sim.records.RunLog`."""
+def _blank_run_log(kinds, steps, horizon_steps=4):
+    """A :class:`sim.records.RunLog` of ``steps`` steps with every value zero (``False``,
+    ``"solved"``), the dimensions taken from each kind's vehicle class; tests replace the
+    fields they check (``dataclasses.replace``)."""
     from ltv_mpc.models.registry import vehicle_class
-    from sim.records import STEP_FIELDS, TIMING_KEYS
+    from sim.records import STEP_FIELDS, TIMING_KEYS, RunLog
 
     K = steps
     flags = {"alpha_exceeds", "triggered", "updated", "stop_met", "fallback",
@@ -67,10 +67,10 @@ def _blank_run_arrays(kinds, steps, horizon_steps=4):
             arrays[f"agent{i}_timing_{phase}"] = np.zeros(K)
         arrays[f"agent{i}_alpha_bar"] = np.array(1.0)
         arrays[f"agent{i}_pred0_outputs"] = np.zeros((horizon_steps + 1, 3))
-    return arrays
+    return RunLog.from_arrays(arrays)
 
 
 @pytest.fixture(scope="session")
-def blank_run_arrays():
-    """:func:`_blank_run_arrays`: ``blank_run_arrays(kinds, steps) -> dict`` of a run."""
-    return _blank_run_arrays
+def blank_run_log():
+    """:func:`_blank_run_log`: ``blank_run_log(kinds, steps) -> RunLog`` of zeros."""
+    return _blank_run_log

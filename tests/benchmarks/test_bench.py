@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +21,6 @@ from sim.bench.bench import (
     run_bench,
     step_stats,
 )
-from sim.records import RunLog
 from sim.scenario import load_scenario
 
 
@@ -104,7 +104,7 @@ def test_repeats_pool_and_per_step_minimum() -> None:
     assert rec["phases_ms"]["solve"] == pytest.approx(0.8 * 3.0)
 
 
-def test_scenario_repeats_pool_and_per_step_minimum(blank_run_arrays) -> None:
+def test_scenario_repeats_pool_and_per_step_minimum(blank_run_log) -> None:
     """The scenario records pool the repeats of the run and take the per-step minimum."""
     from types import SimpleNamespace
 
@@ -115,14 +115,13 @@ def test_scenario_repeats_pool_and_per_step_minimum(blank_run_arrays) -> None:
                       scaling_steps=3, repeats=2)
 
     def run(agent_ms: list[float], iterations: list[int]) -> SimpleNamespace:
-        arrays = blank_run_arrays([spec.kind for spec in scenario.agents], len(agent_ms))
-        for i in range(len(scenario.agents)):
-            arrays[f"agent{i}_timing_agent"] = np.array(agent_ms)
-            for p in PHASES:
-                arrays[f"agent{i}_timing_{p}"] = 0.25 * np.array(agent_ms)
-            arrays[f"agent{i}_iterations"] = np.array(iterations)
-            arrays[f"agent{i}_theta"] = np.ones((len(agent_ms), 3))
-        return SimpleNamespace(log=RunLog.from_arrays(arrays), summary={"landed": True})
+        log = blank_run_log([spec.kind for spec in scenario.agents], len(agent_ms))
+        ms = np.array(agent_ms)
+        timing = {**{p: 0.25 * ms for p in PHASES}, "agent": ms}
+        agents = tuple(replace(trace, timing=replace(trace.timing, **timing),
+                               iterations=np.array(iterations),
+                               theta=np.ones((len(agent_ms), 3))) for trace in log.agents)
+        return SimpleNamespace(log=replace(log, agents=agents), summary={"landed": True})
 
     recs = scenario_records(cfg, "fake", [run([50.0, 1.0, 5.0, 3.0], [9, 3, 2, 2]),
                                           run([60.0, 4.0, 2.0, 3.0], [9, 3, 2, 2])])

@@ -1,5 +1,6 @@
 """The notebook helpers added to sim.analysis."""
 
+from dataclasses import replace
 from types import SimpleNamespace
 
 import numpy as np
@@ -29,19 +30,16 @@ def _summary(**extra):
     return base
 
 
-def _log(blank, **entries):
-    """A two-agent record of len(V_o) steps with the given arrays set."""
-    from sim.records import RunLog
-
-    steps = len(entries.get("agent0_V_o", ()))
-    arrays = blank(("quadcopter", "boat"), steps)
-    arrays.update(entries)
-    return RunLog.from_arrays(arrays)
+def _log(blank, V_o=()):
+    """A two-agent record of ``len(V_o)`` steps, agent 0's rendezvous function ``V_o``."""
+    log = blank(("quadcopter", "boat"), len(V_o))
+    quad, boat = log.agents
+    return replace(log, agents=(replace(quad, V_o=np.asarray(V_o, dtype=float)), boat))
 
 
-def test_paper_table_rounds_and_reads_V_o_at_t0(blank_run_arrays):
+def test_paper_table_rounds_and_reads_V_o_at_t0(blank_run_log):
     result = SimpleNamespace(summary=_summary(),
-                             log=_log(blank_run_arrays, agent0_V_o=np.array([0.02, 0.5, 0.1])))
+                             log=_log(blank_run_log, V_o=np.array([0.02, 0.5, 0.1])))
     (row,) = paper_table([result])
     assert tuple(row) == PAPER_COLUMNS
     assert row["theta_t0"] == [-0.667, -0.333, 0.0]
@@ -51,8 +49,8 @@ def test_paper_table_rounds_and_reads_V_o_at_t0(blank_run_arrays):
     assert "| s |" in format_table([row])
 
 
-def test_paper_table_without_steps_gives_nan(blank_run_arrays):
-    (row,) = paper_table([SimpleNamespace(summary=_summary(), log=_log(blank_run_arrays))])
+def test_paper_table_without_steps_gives_nan(blank_run_log):
+    (row,) = paper_table([SimpleNamespace(summary=_summary(), log=_log(blank_run_log))])
     assert np.isnan(row["V_o_t0"])
 
 
@@ -147,14 +145,15 @@ def test_run_figures_draws_pngs_of_a_short_run(tmp_path):
 def _synthetic_run(blank, kinds=("quadcopter", "boat"), heading=0.3):
     """A run of straight-line paths: landers descend from 5 m to 0, platforms drift in x."""
     from ltv_mpc.models import Boat, Quadcopter
+    from sim.records import MessageLog, WindLog
     from sim.results import LoadedRun
 
     classes = {Quadcopter.kind: Quadcopter, Boat.kind: Boat}
     K = 10
     t = np.linspace(0.0, 1.0, K + 1)
-    arrays = blank(kinds, K, horizon_steps=3)
-    arrays.update({"t": t, "negotiating": np.arange(K) < 6})
-    for i, kind in enumerate(kinds):
+    log = blank(kinds, K, horizon_steps=3)
+    agents = []
+    for i, (kind, trace) in enumerate(zip(kinds, log.agents, strict=True)):
         model = classes[kind]()
         x = np.zeros((K + 1, model.nx))
         x[:, 0] = -1.0 + 0.1 * t + i
@@ -162,34 +161,32 @@ def _synthetic_run(blank, kinds=("quadcopter", "boat"), heading=0.3):
             x[:, model.heading_index] = heading
         else:
             x[:, 2] = 5.0 * (1 - t)
-        arrays.update({f"agent{i}_x": x, f"agent{i}_alpha": np.full(K, 0.2 + i),
-                       f"agent{i}_alpha_bar": np.array(0.2 + i),
-                       f"agent{i}_hard_satisfied": np.ones(K, dtype=bool),
-                       f"agent{i}_theta": np.zeros((K, 3)),
-                       f"agent{i}_pred0_outputs": np.zeros((4, 3))})
-    arrays.update({"msg_sender": np.array([0, 0]), "msg_t": np.array([0.1, 0.2]),
-                   "msg_step": np.array([1, 2]),
-                   "msg_theta": np.array([[-0.6, -0.4, 0.0], [-0.5, -0.5, 0.0]]),
-                   "wind_agent": np.array([0]), "wind_start": np.array([0.0]),
-                   "wind_stop": np.array([0.5]),
-                   "wind_acceleration": np.array([[0.0, 8.0, 0.0]])})
+        agents.append(replace(trace, x=x, alpha=np.full(K, 0.2 + i), alpha_bar=0.2 + i,
+                              hard_satisfied=np.ones(K, dtype=bool)))
+    messages = MessageLog(step=np.array([1, 2]), sender=np.array([0, 0]),
+                          t=np.array([0.1, 0.2]),
+                          theta=np.array([[-0.6, -0.4, 0.0], [-0.5, -0.5, 0.0]]))
+    winds = WindLog(agent=np.array([0]), start=np.array([0.0]), stop=np.array([0.5]),
+                    acceleration=np.array([[0.0, 8.0, 0.0]]))
+    log = replace(log, t=t, negotiating=np.arange(K) < 6, messages=messages, winds=winds,
+                  agents=tuple(agents))
     summary = {"scenario": "synthetic", "theta_initial": [-2 / 3, -1 / 3, 0.0],
                "theta_final": [-0.5, -0.5, 0.0], "messages_sent": 2, "messages_periodic": 12,
                "rendezvous_time": 0.6, "touchdown_time": 1.0, "alpha_policy": "lemma2"}
-    return LoadedRun(path=None, summary=summary, steps=[], arrays=arrays)
+    return LoadedRun(path=None, summary=summary, steps=[], arrays=log.to_arrays())
 
 
 def _lines(fig, label):
     return [ln for ax in fig.axes for ln in ax.get_lines() if ln.get_label() == label]
 
 
-def test_perspective_draws_the_platform_at_touchdown_and_theta(blank_run_arrays):
+def test_perspective_draws_the_platform_at_touchdown_and_theta(blank_run_log):
     import matplotlib.pyplot as plt
 
     from sim.plots import perspective_figure
     from sim.scenario import builtin
 
-    run = _synthetic_run(blank_run_arrays, heading=0.3)
+    run = _synthetic_run(blank_run_log, heading=0.3)
     scenario = builtin("nominal").replace(platform_size=0.8, platform_height=0.25)
     fig = perspective_figure(run, scenario)
     (rim,) = _lines(fig, "platform at touchdown")
@@ -216,7 +213,7 @@ def test_perspective_draws_the_platform_at_touchdown_and_theta(blank_run_arrays)
     plt.close(fig)
 
 
-def test_agents_get_distinct_colours_and_labels_from_their_vehicle_class(blank_run_arrays):
+def test_agents_get_distinct_colours_and_labels_from_their_vehicle_class(blank_run_log):
     import matplotlib.pyplot as plt
 
     from ltv_mpc import ConfigError
@@ -229,7 +226,7 @@ def test_agents_get_distinct_colours_and_labels_from_their_vehicle_class(blank_r
     assert [st.label for st in styles] == [f"{Quadcopter.label} 0", f"{Quadcopter.label} 1",
                                            Boat.label]
     assert [st.role for st in styles] == [Quadcopter.role, Quadcopter.role, Boat.role]
-    fig = perspective_figure(_synthetic_run(blank_run_arrays, kinds=kinds))
+    fig = perspective_figure(_synthetic_run(blank_run_log, kinds=kinds))
     colours = [_lines(fig, st.label)[0].get_color() for st in styles]
     assert len(set(colours)) == 3
     plt.close(fig)
@@ -239,12 +236,12 @@ def test_agents_get_distinct_colours_and_labels_from_their_vehicle_class(blank_r
         agent_styles((Boat.kind, "car"))
 
 
-def test_alpha_plot_marks_and_explains_touchdown(blank_run_arrays):
+def test_alpha_plot_marks_and_explains_touchdown(blank_run_log):
     import matplotlib.pyplot as plt
 
     from sim.plots import alpha_figure
 
-    run = _synthetic_run(blank_run_arrays)
+    run = _synthetic_run(blank_run_log)
     fig = alpha_figure(run)
     (touchdown,) = _lines(fig, "touchdown (run ends)")
     np.testing.assert_allclose(touchdown.get_xdata(), 1.0)
@@ -254,7 +251,7 @@ def test_alpha_plot_marks_and_explains_touchdown(blank_run_arrays):
     assert "touchdown (t = 1.0 s)" in note and "rendezvous (t = 0.6 s)" in note
     assert "lemma2" in fig.axes[0].get_title()
     plt.close(fig)
-    unfinished = _synthetic_run(blank_run_arrays)
+    unfinished = _synthetic_run(blank_run_log)
     unfinished.summary.update(touchdown_time=None, rendezvous_time=None)
     fig = alpha_figure(unfinished)
     assert not _lines(fig, "touchdown (run ends)")
@@ -308,14 +305,14 @@ def test_terminal_trajectories_stay_in_the_set_and_decay_at_kappa():
     assert np.all(small.V_ratio <= bound * (1 + 1e-4))
 
 
-def test_terminal_policy_table_reads_alpha_against_alpha_bar(blank_run_arrays):
+def test_terminal_policy_table_reads_alpha_against_alpha_bar(blank_run_log):
     from sim.analysis import POLICY_COLUMNS, terminal_policy_table
 
     agents = [{"alpha_max": 2.0, "alpha_bar": 0.5, "alpha_exceeds_steps": 3}]
     result = SimpleNamespace(
         summary=_summary(terminal="ellipsoid", alpha_policy="lemma2", agents=agents,
                          terminal_violated_steps=1),
-        log=_log(blank_run_arrays, agent0_V_o=np.array([0.02, np.nan, 0.4])))
+        log=_log(blank_run_log, V_o=np.array([0.02, np.nan, 0.4])))
     (row,) = terminal_policy_table([result])
     assert tuple(row) == POLICY_COLUMNS
     assert row["alpha_max_ratio"] == 4.0 and row["V_o_max"] == pytest.approx(0.4)

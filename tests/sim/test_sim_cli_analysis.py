@@ -1,6 +1,7 @@
 """The ltv-mpc command line and the analysis helpers."""
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -14,7 +15,7 @@ from sim.analysis import (
 )
 from sim.cli import main
 from sim.plots import FILES
-from sim.records import RunLog
+from sim.records import MessageLog
 from sim.scenario import builtin, loads
 
 
@@ -65,15 +66,15 @@ def test_bad_file_error_names_the_key(tmp_path, capsys):
     assert "agent[0].colour" in err and err.count("\n") == 1
 
 
-def test_analysis_tables_and_counts(blank_run_arrays):
+def test_analysis_tables_and_counts(blank_run_log):
     rows = summary_table([{"scenario": "a", "theta_updates": 2, "extra": 1}],
                          columns=("scenario", "theta_updates"))
     assert rows == [{"scenario": "a", "theta_updates": 2}]
     assert "| a | 2 |" in format_table(rows)
-    arrays = blank_run_arrays(("quadcopter", "boat"), 3)
-    arrays.update({"msg_step": np.array([0, 1, 1]), "msg_sender": np.array([0, 0, 1]),
-                   "msg_t": np.array([0.0, 0.1, 0.1]), "msg_theta": np.zeros((3, 3))})
-    assert theta_update_counts(RunLog.from_arrays(arrays)) == {0: 2, 1: 1}
+    messages = MessageLog(step=np.array([0, 1, 1]), sender=np.array([0, 0, 1]),
+                          t=np.array([0.0, 0.1, 0.1]), theta=np.zeros((3, 3)))
+    log = replace(blank_run_log(("quadcopter", "boat"), 3), messages=messages)
+    assert theta_update_counts(log) == {0: 2, 1: 1}
 
 
 def test_wind_strength_and_sweep_with_a_stub_runner():
