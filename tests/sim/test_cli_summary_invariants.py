@@ -16,9 +16,9 @@ def _variants(name):
             "lossy": s.replace(network=lossy)}
 
 
-def _check(summary, arrays):
+def _check(summary, log):
     steps = summary["steps"]
-    assert steps == len(arrays["t"]) - 1 > 0
+    assert steps == log.steps > 0
     assert summary["complete"] is True and summary["incomplete_reason"] is None
     assert summary["theta_disagreement_final"] <= summary["theta_disagreement_max"]
     assert (summary["rendezvous_time"] is None) == (not summary["rendezvous"])
@@ -27,9 +27,14 @@ def _check(summary, arrays):
     assert (summary["failure_reason"] is None) == summary["landed"]
     if summary["rendezvous"]:
         assert 0.0 <= summary["rendezvous_time"] < steps * summary["dt"] + 1e-9
-    for agent in summary["agents"]:
+    for agent, trace in zip(summary["agents"], log.agents, strict=True):
         assert isinstance(agent["deadline_misses"], int)
         assert 0 <= agent["deadline_misses"] <= steps - 1
+        # the summary's per-agent counts are those of the recorded steps
+        assert agent["theta_updates"] == int(trace.updated.sum())
+        assert agent["fallback_steps"] == int(trace.fallback.sum())
+        assert agent["alpha_max"] == float(trace.alpha.max())
+    assert summary["theta_updates"] == len(log.messages)
 
 
 @pytest.mark.parametrize("name", builtin_names())
@@ -37,7 +42,7 @@ def test_summary_invariants_on_every_builtin(name):
     seen = {}
     for variant, scenario in _variants(name).items():
         result = run_scenario(scenario)
-        _check(result.summary, result.arrays)
+        _check(result.summary, result.log)
         seen[variant] = result.summary
     # both sides of each invariant are exercised
     assert seen["full"]["landed"] and not seen["cut short"]["rendezvous"]
