@@ -173,4 +173,4 @@ def test_stopping_the_launcher_during_warm_up_leaves_no_process(tmp_path: Path,
     assert launcher.returncode == 130, err
     assert "interrupted" in err and "Traceback" not in err
     summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
-    assert summary["complete"] is False and "KeyboardInterrupt" in summary["incomplete_reason"]
+    assert summary["complete"] is False and "SIGINT" in summary["incomplete_reason"]
