@@ -76,12 +76,21 @@ class Observation:
     landing_target
         After the negotiation, the quadcopter's reference: the boat's current platform
         position, shape (3,); ``None`` otherwise.
+    hover_offset
+        Height above theta the agent aims at, m (the descent guard's ``safe_height`` while a
+        guarded lander hovers, see :mod:`sim.landing`); its trigger and stopping condition
+        compare its output with that raised point.
+    x_lower
+        This step's lower state bounds for the MPC, shape (nx,), NaN = the model's; ``None``
+        for the model's.
     """
 
     step: int
     t: float
     x: FloatArray
     landing_target: FloatArray | None = None
+    hover_offset: float = 0.0
+    x_lower: FloatArray | None = None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -188,6 +197,11 @@ class Agent:
         """Rendezvous reached: no more theta updates or messages from this agent."""
         self.negotiating = False
 
+    def resume_negotiation(self, theta: ArrayLike) -> None:
+        """A go-around: negotiate again, from ``theta`` (shape (3,), the group's last)."""
+        self._move_theta(np.asarray(theta, dtype=float))
+        self.negotiating = True
+
     def _move_theta(self, theta: FloatArray) -> None:
         delta = theta - self.theta
         if np.any(delta != 0.0):
@@ -245,14 +259,19 @@ class Agent:
         theta_k = self.theta.copy()
         alpha_k = self.alpha
         # the point of theta this vehicle can hold at rest (a platform has no height state)
-        held = self.model.C @ (self.model.H_x @ theta_k)
-        plan = self.mpc.solve(observation.x, held, alpha=alpha_k)
+        raised = np.array([0.0, 0.0, float(observation.hover_offset)])
+        held = self.model.C @ (self.model.H_x @ (theta_k + raised))
+        if observation.x_lower is None:
+            plan = self.mpc.solve(observation.x, held, alpha=alpha_k)
+        else:
+            plan = self.mpc.solve(observation.x, held, alpha=alpha_k,
+                                  x_lower=observation.x_lower)
         t_trigger = time.perf_counter()
         outbox: tuple[Message, ...] = ()
         V_o = float("nan")
         triggered = updated = False
         if self.negotiating:
-            upd = update_theta(theta_k, plan.nominal_outputs[-1], eta=self.eta,
+            upd = update_theta(theta_k, plan.nominal_outputs[-1] - raised, eta=self.eta,
                                epsilon=self.epsilon, theta_set=self.theta_set)
             V_o, triggered, updated = upd.V_o, upd.triggered, upd.updated
             if updated:
@@ -268,7 +287,7 @@ class Agent:
         reset = plan.warm_start_reset
         trigger_ms = 1e3 * (time.perf_counter() - t_trigger)
         y = self.model.C @ observation.x
-        stop = stopping_met(y, theta_k, self.epsilon)
+        stop = stopping_met(y - raised, theta_k, self.epsilon)
         timing = dict(plan.timing)
         timing["trigger"] = trigger_ms
         timing["agent"] = 1e3 * (time.perf_counter() - t_start)

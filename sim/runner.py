@@ -13,15 +13,25 @@ Each sampling step ``t_k = k dt``:
      message older than the agent's own update being ignored, so after a step in which several
      agents updated every agent holds the highest-index sender's theta;
 
-3. rendezvous is reached when every agent meets its stopping condition at the same step; the
-   negotiation then ends (no more updates or messages);
+3. rendezvous is reached when every agent meets its stopping condition at the same step and
+   they agree (every copy of theta within :data:`sim.landing.AGREEMENT_TOLERANCE` of the
+   others); the negotiation then ends (no more updates or messages);
 4. each plant integrates over ``[t_k, t_{k+1})`` under its input and disturbance;
 5. touchdown: the first sample at which a lander's height is within
-   ``landing_tolerance`` of the deck plane; it has landed if its xy lies on the deck (a square
-   of side ``platform_size`` centred on the platform, rotated by the platform's heading
-   ``x[heading_index]``, if it has one). Roles, positions and headings come from the models
-   (``role``, ``C``, ``heading_index``), never from their kind. The run
-   ends at touchdown or at ``duration``.
+   ``landing_tolerance`` of the deck plane; it is classified by :func:`sim.landing.
+   classify_touchdown`: ``off_platform`` unless its xy lies on the deck (a square of side
+   ``platform_size`` centred on the platform, rotated by the platform's heading
+   ``x[heading_index]``, if it has one), ``hard_landing`` if it sinks faster than
+   ``max_touchdown_speed``, else ``landed``. Roles, positions and headings come from the
+   models (``role``, ``C``, ``heading_index``), never from their kind. The run ends when every
+   lander has touched down, or at ``duration``.
+
+With ``[landing] mode = "guarded"`` (default) each lander has a :class:`sim.landing.
+LanderGuard`: before step 2 it checks whether the pad is captured (as measured, and as
+predicted from the lander's last plan and the pad's measured velocity), a lander descending
+with its pad outside the capture radius goes around (its group negotiates again, every agent
+from the last agreed theta), and the guard gives the lander's hover offset and state bounds
+for the step.
 
 The periodic baseline (every agent broadcasts theta and its predicted outputs every step) is
 counted over the negotiation steps of the same run.
@@ -49,6 +59,12 @@ from sim.agent import Agent, AgentReport, Observation, build_controller
 from sim.channel import Channel, Message, PeriodicBaseline
 from sim.disturbances import AgentDisturbance, Gust, Term, Wind
 from sim.faults import inject_faults
+from sim.landing import (
+    AGREEMENT_TOLERANCE,
+    LanderGuard,
+    classify_touchdown,
+    vertical_speed,
+)
 from sim.plant import plant_step
 from sim.records import RunLog
 from sim.rendezvous import ThetaSet, initial_theta, on_platform
@@ -309,6 +325,15 @@ class _Loop:
         self.negotiation_steps = 0
         self.rendezvous_k: int | None = None
         self.touchdown: dict[str, Any] | None = None
+        self.touchdowns: dict[int, dict[str, Any]] = {}
+        self.guards = ({q: LanderGuard(models[q], s.landing, s.platform_height)
+                        for q in self.landers} if s.landing.guarded else {})
+        self.pad_prev: FloatArray | None = None
+        self.inputs: list[FloatArray] = [np.zeros(m.nu) for m in models]
+        self.min_height_outside = {q: float("inf") for q in self.landers}
+        self.min_separation = float("inf")
+        self.go_around_times: list[float] = []
+        self._track(self.states)
         self.theta_negotiated = theta0.copy()
         self.disagreement: list[float] = []
         self.k = 0
@@ -324,31 +349,105 @@ class _Loop:
                 bar.update(1)
             if self.heartbeat is not None:
                 self.heartbeat.beat(k + 1)
-            self.touchdown = _touchdown(s, self.models, self.states, self.landers, self.platforms,
-                                        round((k + 1) * s.dt, 9))
-            if self.touchdown is not None:
+            t_next = round((k + 1) * s.dt, 9)
+            self._track(self.states)
+            for q in self.landers:
+                if q in self.touchdowns:
+                    continue
+                td = _touchdown(s, self.models, self.states, q, self.platforms, t_next,
+                                self.inputs[q], self.rendezvous_k is not None)
+                if td is not None:
+                    self.touchdowns[q] = td
+                    if self.touchdown is None:
+                        self.touchdown = td
+            if self.landers and all(q in self.touchdowns for q in self.landers):
                 break
+
+    def _pad(self) -> FloatArray | None:
+        """The pad's measured xy (the platform's output), or ``None`` without a platform."""
+        if not self.platforms:
+            return None
+        p = self.platforms[0]
+        return np.asarray((self.models[p].C @ self.states[p])[:2], dtype=float)
+
+    def _track(self, states: list[FloatArray]) -> None:
+        """Minimum height above the water outside the capture radius, and lander separation."""
+        pad = self._pad()
+        ys = {q: self.models[q].C @ states[q] for q in self.landers}
+        water = (0.0 if not self.platforms
+                 else float((self.models[self.platforms[0]].C @ states[self.platforms[0]])[2]))
+        for q, y in ys.items():
+            if q in self.touchdowns:
+                continue
+            if pad is None or np.linalg.norm(y[:2] - pad) > self.s.landing.capture_radius:
+                self.min_height_outside[q] = min(self.min_height_outside[q],
+                                                 float(y[2]) - water)
+        qs = list(ys)
+        for i, a in enumerate(qs):
+            for b in qs[i + 1:]:
+                self.min_separation = min(self.min_separation,
+                                          float(np.linalg.norm(ys[a] - ys[b])))
+
+    def _guard_step(self, k: int, t: float) -> tuple[dict[int, float], dict[int, FloatArray]]:
+        """Capture, go-around and this step's hover offsets and state bounds of the landers."""
+        offsets: dict[int, float] = {}
+        bounds: dict[int, FloatArray] = {}
+        if not self.guards:
+            return offsets, bounds
+        pad = self._pad()
+        if pad is None:
+            pad = self.agents[self.landers[0]].theta[:2].copy()
+        pad_pred = pad if self.pad_prev is None else (
+            pad + (pad - self.pad_prev) / self.s.dt * self.s.horizon)
+        self.pad_prev = pad.copy()
+        go_around = False
+        for q, guard in self.guards.items():
+            y = self.models[q].C @ self.states[q]
+            report = self.agents[q].last_report
+            predicted = y[:2] if report is None else report.plan.nominal_outputs[-1][:2]
+            guard.capture(y[:2], predicted, pad, pad_pred)
+            go_around |= guard.check_go_around()
+        if go_around and not self.negotiating:
+            logger.info("%s: go-around at t = %g s", self.s.name, t)
+            self.go_around_times.append(t)
+            for guard in self.guards.values():
+                if guard.phase == "descend":
+                    guard.go_around()
+            self.negotiating = True
+            self.rendezvous_k = None
+            for agent in self.agents:
+                agent.resume_negotiation(self.theta_negotiated)
+        for q, guard in self.guards.items():
+            offsets[q] = guard.hover_offset
+            bounds[q] = guard.bounds(self.states[q])
+        return offsets, bounds
 
     def step(self, k: int, t: float, on_step: Callable[[StepInfo], None] | None) -> None:
         """One sampling step: agents, rendezvous check, records, plants."""
         s, agents = self.s, self.agents
+        offsets, bounds = self._guard_step(k, t)
         target = None
         if not self.negotiating and self.platforms:
             p = self.platforms[0]
             xy = (self.models[p].C @ self.states[p])[:2]
             target = np.array([xy[0], xy[1], s.platform_height])
         sent, reports, inputs = _agents_step(agents, self.channel, self.states, k, t, target,
-                                             self.landers, s.mode, self.min_delay)
+                                             self.landers, s.mode, self.min_delay,
+                                             offsets, bounds)
+        self.inputs = inputs
         step_negotiating = self.negotiating
         self.disagreement.append(theta_disagreement(agents) if step_negotiating else 0.0)
         if self.negotiating:
             self.negotiation_steps += 1
-            if all(r.stop_met for r in reports):
+            if (all(r.stop_met for r in reports)
+                    and theta_disagreement(agents) <= AGREEMENT_TOLERANCE):
                 self.negotiating = False
                 self.rendezvous_k = k
                 self.theta_negotiated = agents[0].theta.copy()
                 for agent in agents:
                     agent.end_negotiation()
+                for guard in self.guards.values():
+                    guard.start_descent()
         w_k = [d(np.array([t]))[0] for d in self.disturbances]
         self.trace.add(t, step_negotiating, self.states, inputs, reports, w_k)
         if self.writer is not None:
@@ -393,12 +492,58 @@ class _Loop:
         summary = summarize(s, arrays, self.models, agents, self.channel, baseline,
                             self.theta0, self.theta_negotiated, self.rendezvous_k,
                             self.touchdown, incomplete_reason=incomplete_reason)
+        if "agents" in summary:  # a run with steps
+            summary.update(self.landing_summary())
+            summary["failure_reason"] = failure_reason(summary)
         return summary, arrays
+
+    def landing_summary(self) -> dict[str, Any]:
+        """The ``[landing]`` table, each lander's outcome, and the run's landing figures.
+
+        ``landers[j]``: ``agent`` (its index), ``outcome`` (one of
+        :data:`sim.landing.OUTCOMES`), ``reason``, ``touchdown_time`` (s), ``touchdown_speed``
+        (sink rate, m/s), ``pad_offset_xy`` (m, horizontal distance to the pad at touchdown),
+        ``go_arounds`` and ``min_height_outside_capture_m`` (lowest height above the water,
+        the platform's output plane, at a sample where the lander was farther than the capture
+        radius from its pad; null if never). ``outcome`` at the top level is the first
+        lander's; ``touchdowns_off_platform`` counts the landers that touched down off a
+        deck; ``min_lander_separation_m`` is null with one lander.
+        """
+        cfg = self.s.landing
+        rows = []
+        for q in self.landers:
+            td = self.touchdowns.get(q)
+            guard = self.guards.get(q)
+            go_arounds = guard.go_arounds if guard is not None else 0
+            outcome, reason = lander_outcome(td, self.rendezvous_k is not None, go_arounds,
+                                             cfg.max_touchdown_speed)
+            low = self.min_height_outside[q]
+            rows.append({
+                "agent": q, "kind": self.models[q].kind, "outcome": outcome, "reason": reason,
+                "touchdown_time": None if td is None else td["time"],
+                "touchdown_speed": None if td is None else td["speed"],
+                "pad_offset_xy": None if td is None else td["offset_xy"],
+                "go_arounds": go_arounds,
+                "min_height_outside_capture_m": low if np.isfinite(low) else None,
+            })
+        return {
+            "landing": dataclasses.asdict(cfg),
+            "outcome": rows[0]["outcome"] if rows else None,
+            "touchdown_speed": rows[0]["touchdown_speed"] if rows else None,
+            "go_arounds": int(sum(r["go_arounds"] for r in rows)),
+            "go_around_times": list(self.go_around_times),
+            "landers": rows,
+            "touchdowns_off_platform": int(sum(r["outcome"] == "off_platform" for r in rows)),
+            "min_lander_separation_m": (self.min_separation if np.isfinite(self.min_separation)
+                                        else None),
+        }
 
 
 def _agents_step(agents: list[Agent], channel: Channel, states: list[FloatArray], k: int,
                  t: float, target: FloatArray | None, landers: list[int], mode: str,
-                 min_delay: int) -> tuple[list[Message], list[AgentReport], list[FloatArray]]:
+                 min_delay: int, offsets: Mapping[int, float] | None = None,
+                 bounds: Mapping[int, FloatArray] | None = None,
+                 ) -> tuple[list[Message], list[AgentReport], list[FloatArray]]:
     sent: list[Message] = []
     inputs: list[FloatArray] = []
     reports: list[AgentReport] = []
@@ -407,7 +552,9 @@ def _agents_step(agents: list[Agent], channel: Channel, states: list[FloatArray]
     for i, agent in enumerate(agents):
         inbox = inboxes[i] if inboxes is not None else channel.deliver(i, k)
         obs = Observation(step=k, t=t, x=states[i],
-                          landing_target=target if i in landers else None)
+                          landing_target=target if i in landers else None,
+                          hover_offset=(offsets or {}).get(i, 0.0),
+                          x_lower=(bounds or {}).get(i))
         u, outbox = agent.step(obs, inbox)
         for message in outbox:
             channel.send(message, min_delay=min_delay)
@@ -418,24 +565,48 @@ def _agents_step(agents: list[Agent], channel: Channel, states: list[FloatArray]
     return sent, reports, inputs
 
 
-def _touchdown(s: Scenario, models: list[Model], states: list[FloatArray], landers: list[int],
-               platforms: list[int], t: float) -> dict[str, Any] | None:
-    """The first lander within ``landing_tolerance`` of the deck plane, and where it is."""
-    for q in landers:
-        yq = models[q].C @ states[q]
-        if yq[2] - s.platform_height > s.landing_tolerance:
-            continue
-        if not platforms:
-            return {"time": t, "agent": q, "landed": False, "offset_xy": None}
-        b = platforms[0]
-        yb = models[b].C @ states[b]
-        h = models[b].heading_index
-        heading = float(states[b][h]) if h is not None else 0.0
-        offset = float(np.linalg.norm(yq[:2] - yb[:2]))
-        landed = on_platform(yq[:2], yb[:2], heading, s.platform_size)
-        return {"time": t, "agent": q, "landed": landed, "offset_xy": offset,
-                "lander_xy": yq[:2].tolist(), "platform_xy": yb[:2].tolist()}
-    return None
+def _touchdown(s: Scenario, models: list[Model], states: list[FloatArray], q: int,
+               platforms: list[int], t: float, u: FloatArray,
+               after_rendezvous: bool) -> dict[str, Any] | None:
+    """Lander ``q``'s touchdown if it is within ``landing_tolerance`` of the deck plane: where,
+    how fast (``speed``, the sink rate under its last input, m/s) and its outcome."""
+    yq = models[q].C @ states[q]
+    if yq[2] - s.platform_height > s.landing_tolerance:
+        return None
+    speed = -vertical_speed(models[q], states[q], u)
+    if not platforms:
+        return {"time": t, "agent": q, "landed": False, "offset_xy": None, "speed": speed,
+                "outcome": "off_platform", "after_rendezvous": after_rendezvous}
+    b = platforms[0]
+    yb = models[b].C @ states[b]
+    h = models[b].heading_index
+    heading = float(states[b][h]) if h is not None else 0.0
+    offset = float(np.linalg.norm(yq[:2] - yb[:2]))
+    on_deck = on_platform(yq[:2], yb[:2], heading, s.platform_size)
+    outcome = classify_touchdown(on_deck=on_deck, speed=speed, config=s.landing)
+    return {"time": t, "agent": q, "landed": outcome == "landed", "offset_xy": offset,
+            "lander_xy": yq[:2].tolist(), "platform_xy": yb[:2].tolist(), "speed": speed,
+            "outcome": outcome, "after_rendezvous": after_rendezvous}
+
+
+def lander_outcome(td: dict[str, Any] | None, rendezvous: bool, go_arounds: int,
+                   max_speed: float) -> tuple[str, str]:
+    """A lander's ``outcome`` and its ``reason`` in words."""
+    if td is None:
+        why = ("rendezvous but no touchdown within the duration" if rendezvous
+               else "no rendezvous within the duration")
+        if go_arounds:
+            why += f" ({go_arounds} go-around{'s' if go_arounds > 1 else ''})"
+        return "airborne", why
+    when = "after" if td["after_rendezvous"] else "before"
+    if td["outcome"] == "off_platform":
+        offset = td["offset_xy"]
+        where = "" if offset is None else f" {offset:.2f} m from the platform centre"
+        return "off_platform", f"touched down off the deck{where}, {when} rendezvous"
+    if td["outcome"] == "hard_landing":
+        return "hard_landing", (f"touched down at {td['speed']:.2f} m/s, faster than "
+                                f"max_touchdown_speed = {max_speed:g} m/s")
+    return "landed", f"on the deck at {td['speed']:.2f} m/s, {when} rendezvous"
 
 
 def _stats(values: np.ndarray) -> dict[str, float]:
@@ -452,6 +623,8 @@ def failure_reason(summary: dict[str, Any]) -> str | None:
         return None
     if not summary.get("complete", True):
         return f"incomplete: {summary.get('incomplete_reason')}"
+    if summary.get("outcome") == "hard_landing":
+        return f"hard landing: {summary['landers'][0]['reason']}"
     if summary.get("touchdown"):
         if not summary.get("rendezvous"):
             return (f"touched down off the platform before rendezvous (offset "

@@ -41,7 +41,7 @@ from ltv_mpc.controller.options import TERMINAL_MODES, MPCOptions, options_from
 from ltv_mpc.controller.plan import Plan, PlanArrays, TerminalReport, paper_cost
 from ltv_mpc.controller.terminal import StepData, Terminal, make_terminal
 from ltv_mpc.discretize import rollout
-from ltv_mpc.errors import ConfigError, bad_value
+from ltv_mpc.errors import ConfigError, DimensionError, bad_value
 from ltv_mpc.models.base import FloatArray, Model
 from ltv_mpc.qp.assemble import QPProblem
 from ltv_mpc.qp.fused import (
@@ -55,7 +55,14 @@ from ltv_mpc.qp.fused import (
 from ltv_mpc.qp.layout import build_layout
 from ltv_mpc.solvers.base import Backend, SolveResult
 from ltv_mpc.solvers.registry import backend_info, make_backend
-from ltv_mpc.validation import horizon_steps, matrix, positive, vector, weight_matrix
+from ltv_mpc.validation import (
+    horizon_steps,
+    matrix,
+    positive,
+    real_array,
+    vector,
+    weight_matrix,
+)
 from terminal_sets import TerminalIngredients, compute_terminal_ingredients, stabilizability
 
 logger = logging.getLogger("ltv_mpc.controller")
@@ -73,6 +80,31 @@ class _Memory:
     y: FloatArray | None = None
     fallbacks: int = 0
     slack: float = 0.0
+
+
+def _box(name: str, value: ArrayLike, size: int) -> FloatArray:
+    """A state-bound override: shape (size,), NaN or a real number (infinite allowed)."""
+    arr = real_array(name, value)
+    if arr.shape != (size,):
+        raise DimensionError(f"{name}: got shape {arr.shape}, expected ({size},)")
+    return arr
+
+
+class _BoxedModel:
+    """The model as the QP pattern sees it, with box rows also for ``extra`` state components
+    (their bounds stay the model's, infinite, until :meth:`MPC.solve` overrides them)."""
+
+    def __init__(self, model: Model, extra: frozenset[int]) -> None:
+        self._model, self._extra = model, sorted(extra)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._model, name)
+
+    @property
+    def x_lower(self) -> FloatArray:
+        lo = self._model.x_lower.copy()
+        lo[self._extra] = np.where(np.isfinite(lo[self._extra]), lo[self._extra], -1e300)
+        return lo
 
 
 class Target(NamedTuple):
@@ -179,6 +211,7 @@ class MPC:
             terminal, conic=conic, P=self.P_terminal, options=self.options)
         self._cold_start = self._conic_cold_start()
         self.memory = _Memory()
+        self._extra_boxed: frozenset[int] = frozenset()  # see _state_box_override
         self._build(make_backend(solver, solver_settings, model=model))
 
     # -- construction --------------------------------------------------------------------------
@@ -229,7 +262,7 @@ class MPC:
     def _build(self, backend: Backend) -> None:
         """The fixed QP pattern, its first values, the backend's set-up and every kernel."""
         opts, m, term = self.options, self.model, self.terminal_constraint
-        self.layout = build_layout(m, N=self.N, Q=self.Q, R=self.R, terminal_rows=term.rows,
+        self.layout = build_layout(_BoxedModel(m, self._extra_boxed), N=self.N, Q=self.Q, R=self.R, terminal_rows=term.rows,
                                    n_term=term.n_rows, polytope_facets=opts.polytope_facets,
                                    variant="conic" if backend_info(self.solver).conic else "qp")
         prob = self.problem = QPProblem.empty(self.layout)
@@ -319,7 +352,8 @@ class MPC:
         if self._cold_start is not None:
             self._cold_start.reset()
 
-    def solve(self, x0: ArrayLike, theta: ArrayLike, *, alpha: float | None = None) -> Plan:
+    def solve(self, x0: ArrayLike, theta: ArrayLike, *, alpha: float | None = None,
+              x_lower: ArrayLike | None = None, x_upper: ArrayLike | None = None) -> Plan:
         """Solve the OCP at the measured state ``x0`` for the rendezvous point ``theta``.
 
         linearize -> assemble -> terminal rows -> backend -> :class:`Plan`, once at a real-time
@@ -334,6 +368,10 @@ class MPC:
             model can hold at rest (``C H_x theta = theta``: a boat's theta has height 0).
         alpha
             Terminal radius for this step (P-norm); default :attr:`alpha_bar`.
+        x_lower, x_upper
+            This step's state bounds for stages 1..N, shape (nx,), in the states' units; NaN
+            (or ``None`` for the whole vector) keeps the model's bound. Hard in this version
+            (an override the plant cannot meet makes the QP infeasible: a fallback plan).
 
         Returns
         -------
@@ -348,6 +386,7 @@ class MPC:
         t_start = time.perf_counter()
         x0 = vector("x0", x0, self.model.nx)
         target = self._target(theta, alpha)
+        self._state_box_override(x_lower, x_upper)
         cold = self.memory.inputs is None
         if not cold and self._cold_start is not None and self._out_of_reach(target.alpha):
             return self._cold_start.step(self, x0, target.theta, target.alpha, t_start)
@@ -361,6 +400,34 @@ class MPC:
         run = self._iterate(x0, target, U_ref, cold)
         run.timing["cold_start"] = 0.0 if seed is None else seed.timing["total"]
         return self._plan(x0, target, run, t_start)
+
+    # -- state-box overrides (minimal hard form; to be replaced by the softened version) -----
+    def _state_box_override(self, x_lower: ArrayLike | None, x_upper: ArrayLike | None) -> None:
+        """Write this step's state bounds into the QP's state-box rows of stages 1..N.
+
+        A finite override of a component the model leaves unbounded needs rows the pattern
+        does not have: the pattern is built again once with rows for it (infinite bounds
+        whenever it is not overridden), then kept.
+        """
+        if x_lower is None and x_upper is None and not self._extra_boxed:
+            return
+        m = self.model
+        lo = m.x_lower.copy() if x_lower is None else _box("x_lower", x_lower, m.nx)
+        hi = m.x_upper.copy() if x_upper is None else _box("x_upper", x_upper, m.nx)
+        lo = np.where(np.isnan(lo), m.x_lower, lo)
+        hi = np.where(np.isnan(hi), m.x_upper, hi)
+        if np.any(lo > hi):
+            raise bad_value("x_lower", lo.tolist(), "bounds at most x_upper")
+        boxed = set(self.layout.xbox_index.tolist())
+        need = {int(i) for i in np.flatnonzero(np.isfinite(lo) | np.isfinite(hi))} - boxed
+        if need:
+            inputs, nominal = self.memory.inputs, self.memory.nominal_terminal
+            self._extra_boxed = self._extra_boxed | need
+            self._build(self.backend)
+            self.forget(inputs=inputs, nominal_terminal=nominal)
+        lay, prob = self.layout, self.problem
+        prob.l[lay.rows_xbox] = lo[lay.xbox_index][None, :]
+        prob.u[lay.rows_xbox] = hi[lay.xbox_index][None, :]
 
     # -- the steps of solve --------------------------------------------------------------------
     def _target(self, theta: ArrayLike, alpha: float | None) -> Target:

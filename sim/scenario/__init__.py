@@ -52,6 +52,11 @@ A scenario file::
     every = 5                   # one solve in 5 fails
     seed = 0                    # agent i uses seed + i
     mode = "failed"             # "failed" | "max_iterations" | "infeasible" | "non_finite"
+    [landing]                   # optional: the descent guard (sim.landing)
+    mode = "guarded"            # default; "direct" is the paper's (no guard)
+    safe_height = 1.0           # m above the deck: hover height until rendezvous
+    capture_radius = 0.3        # m: below the safe height only this close to the pad
+    max_touchdown_speed = 1.0   # m/s vertical: faster is a hard landing, never landed
 
 Scenario files are data: they are parsed by :mod:`tomllib` and nothing in them is evaluated,
 except that a ``kind = "package.module:ClassName"`` imports that module (from the file's folder

@@ -27,6 +27,7 @@ from ltv_mpc.models.registry import vehicle_class
 from ltv_mpc.solvers import known_backends
 from sim.channel import NetworkConfig
 from sim.faults import FaultConfig
+from sim.landing import LandingConfig
 from sim.rendezvous import ALPHA_POLICIES
 
 MODES = ("sequential", "parallel")
@@ -366,6 +367,7 @@ class Scenario:
     gusts: tuple[GustSpec, ...] = ()
     network: NetworkConfig = field(default_factory=NetworkConfig)
     faults: FaultConfig | None = None
+    landing: LandingConfig = field(default_factory=LandingConfig)
 
     def __post_init__(self) -> None:
         validate(self)
@@ -598,6 +600,8 @@ def _validate_disturbances(s: Scenario) -> None:
 
 
 def _validate_network_and_faults(s: Scenario) -> None:
+    if not isinstance(s.landing, LandingConfig):
+        raise fail("landing", s.landing, "a LandingConfig")
     if not isinstance(s.network, NetworkConfig):
         raise fail("network", s.network, "a NetworkConfig")
     integer("network.delay_steps", s.network.delay_steps, 0, MAX_COUNT)

@@ -20,6 +20,7 @@ from typing import Any
 from ltv_mpc.errors import ConfigError
 from sim.channel import NetworkConfig
 from sim.faults import FaultConfig
+from sim.landing import LandingConfig
 from sim.scenario.schema import (
     MAX_AGENTS,
     MAX_DESCRIPTION,
@@ -33,7 +34,7 @@ from sim.scenario.schema import (
     fail,
 )
 
-_TABLE_FIELDS = ("agents", "winds", "gusts", "network", "faults")
+_TABLE_FIELDS = ("agents", "winds", "gusts", "network", "faults", "landing")
 _TOP_KEYS = {f.name for f in dataclasses.fields(Scenario)} - set(_TABLE_FIELDS)
 _TABLES: dict[str, tuple[type, str, int]] = {
     "agent": (AgentSpec, "agents", MAX_AGENTS), "wind": (WindSpec, "winds", MAX_WINDOWS),
@@ -129,7 +130,7 @@ def scenario_from_dict(data: Mapping[str, Any], *, default_name: str = "scenario
         Folders searched first for ``"package.module:ClassName"`` vehicle kinds.
     """
     kwargs: dict[str, Any] = {"name": default_name}
-    allowed = sorted(_TOP_KEYS | set(_TABLES) | {"network", "faults"})
+    allowed = sorted(_TOP_KEYS | set(_TABLES) | {"network", "faults", "landing"})
     for key, value in data.items():
         if key in _TABLES:
             cls, target, most = _TABLES[key]
@@ -144,6 +145,8 @@ def scenario_from_dict(data: Mapping[str, Any], *, default_name: str = "scenario
             kwargs["network"] = _build(NetworkConfig, "network", value)
         elif key == "faults":
             kwargs["faults"] = _build(FaultConfig, "faults", value)
+        elif key == "landing":
+            kwargs["landing"] = _build(LandingConfig, "landing", value)
         elif key in _TOP_KEYS:
             kwargs[key] = _convert(key, key, value)
         else:
@@ -320,4 +323,6 @@ def dumps(scenario: Scenario) -> str:
         lines += ["", "[network]", *_table_lines(scenario.network)]
     if scenario.faults is not None:
         lines += ["", "[faults]", *_table_lines(scenario.faults)]
+    if scenario.landing != LandingConfig():
+        lines += ["", "[landing]", *_table_lines(scenario.landing)]
     return "\n".join(lines) + "\n"
