@@ -18,9 +18,12 @@ per lander (:class:`LanderGuard`):
 - near the deck its sink rate is bounded (``vz >= -max(max_touchdown_speed / 2, h / 1 s)``,
   ``h`` the height above the deck) so that a touchdown under the model is a soft one.
 
-Where a bound the plant cannot meet any more would be applied (the lander already below the
-safe height, or sinking faster than the ramp), the bound handed to the MPC is relaxed to what
-full climb authority can still meet, so the controller keeps a feasible problem.
+Where a bound the plant cannot meet any more would be applied (the lander below the safe
+height, or sinking too fast to stop above it even at full climb authority, or sinking faster
+than the ramp), the bound handed to the MPC is relaxed to where it can stop with a fraction
+:data:`CLIMB_MARGIN` of its climb authority, so the controller keeps a feasible problem. This
+happens in a go-around (the lander was legitimately low over the pad) or after a disturbance;
+the lowest height outside the capture radius is in the summary.
 
 The states are found from the model, never from its kind: the height is the state that ``C``
 maps to the output's third component, its rate the state the height's derivative depends on
@@ -54,8 +57,9 @@ AGREEMENT_TOLERANCE = 1e-3
 #: half the touchdown limit).
 SINK_TIME = 1.0
 
-#: Fraction of the climb authority assumed when relaxing a bound the lander already breaks.
-CLIMB_MARGIN = 0.8
+#: Fraction of the climb authority assumed when relaxing a bound the lander already breaks
+#: (small: the MPC's trust region on the inputs keeps it from using all of it at once).
+CLIMB_MARGIN = 0.25
 
 _MAX_HEIGHT = 1e3
 
@@ -192,11 +196,12 @@ class LanderGuard:
         sinking = max(-h_rate, 0.0)
         if not self.captured:
             floor = self.deck + self.config.safe_height
-            if self.authority > 0.0:
-                stop = sinking ** 2 / (2.0 * CLIMB_MARGIN * self.authority)
-                floor = min(floor, float(x[self.z]) - stop)
-            else:
-                floor = min(floor, float(x[self.z]))
+            z = float(x[self.z])
+            if self.authority <= 0.0:
+                floor = min(floor, z)
+            elif z - sinking ** 2 / (2.0 * self.authority) < floor:
+                # it cannot stop above the safe height any more: stop where it gently can
+                floor = min(floor, z - sinking ** 2 / (2.0 * CLIMB_MARGIN * self.authority))
             lo[self.z] = floor
         if self.rate is not None:
             h = max(float(x[self.z]) - self.deck, 0.0)

@@ -510,7 +510,7 @@ class _Loop:
         deck; ``min_lander_separation_m`` is null with one lander.
         """
         cfg = self.s.landing
-        rows = []
+        rows: list[dict[str, Any]] = []
         for q in self.landers:
             td = self.touchdowns.get(q)
             guard = self.guards.get(q)

@@ -31,7 +31,7 @@ import logging
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, cast
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -262,7 +262,8 @@ class MPC:
     def _build(self, backend: Backend) -> None:
         """The fixed QP pattern, its first values, the backend's set-up and every kernel."""
         opts, m, term = self.options, self.model, self.terminal_constraint
-        self.layout = build_layout(_BoxedModel(m, self._extra_boxed), N=self.N, Q=self.Q, R=self.R, terminal_rows=term.rows,
+        pattern = cast(Model, _BoxedModel(m, self._extra_boxed))  # see _state_box_override
+        self.layout = build_layout(pattern, N=self.N, Q=self.Q, R=self.R, terminal_rows=term.rows,
                                    n_term=term.n_rows, polytope_facets=opts.polytope_facets,
                                    variant="conic" if backend_info(self.solver).conic else "qp")
         prob = self.problem = QPProblem.empty(self.layout)
