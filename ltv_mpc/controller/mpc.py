@@ -70,6 +70,9 @@ logger = logging.getLogger("ltv_mpc.controller")
 #: Largest terminal radius accepted (its square must stay a finite float).
 ALPHA_MAX = 1e100
 
+#: The free side of a state-box row added for an override (see MPC._state_box_override).
+_FREE_BOUND = 1e6
+
 
 @dataclass
 class _Memory:
@@ -269,6 +272,8 @@ class MPC:
         prob = self.problem = QPProblem.empty(self.layout)
         term.bind(self.layout, prob)
         prob.set_state_boxes(m.x_lower, m.x_upper)
+        if self._extra_boxed:
+            self._write_state_boxes(m.x_lower, m.x_upper)
         prob.set_norm_polygons()
         prob.set_slack_bounds(np.inf if term.has_slack else 0.0)
         self._u_lower, self._u_upper = m.u_lower, m.u_upper
@@ -426,6 +431,15 @@ class MPC:
             self._extra_boxed = self._extra_boxed | need
             self._build(self.backend)
             self.forget(inputs=inputs, nominal_terminal=nominal)
+        self._write_state_boxes(lo, hi)
+
+    def _write_state_boxes(self, lo: FloatArray, hi: FloatArray) -> None:
+        """The state-box rows of stages 1..N; the added rows' free sides at +-_FREE_BOUND (a
+        conic backend keeps only the rows with finite sides it was set up with)."""
+        extra = sorted(self._extra_boxed)
+        lo, hi = lo.copy(), hi.copy()
+        lo[extra] = np.maximum(lo[extra], -_FREE_BOUND)
+        hi[extra] = np.minimum(hi[extra], _FREE_BOUND)
         lay, prob = self.layout, self.problem
         prob.l[lay.rows_xbox] = lo[lay.xbox_index][None, :]
         prob.u[lay.rows_xbox] = hi[lay.xbox_index][None, :]
