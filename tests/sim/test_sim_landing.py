@@ -3,12 +3,15 @@ touchdown classification, the ``[landing]`` table, and the paper's scenarios unc
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from ltv_mpc import MPC
 from ltv_mpc.errors import ConfigError, DimensionError
 from ltv_mpc.models.quadcopter import Quadcopter
+from sim.channel import NetworkConfig
 from sim.landing import (
     AGREEMENT_TOLERANCE,
     LandingConfig,
@@ -215,3 +218,32 @@ def test_mpc_state_lower_bound_override_holds_on_the_plan() -> None:
         x0 = plan.states[1]
     with pytest.raises(DimensionError):
         bounded.solve(x0, theta, x_lower=np.zeros(3))
+
+
+def _far_lossy(resend: str) -> RunResult:
+    """The far start under heavy loss (loss 0.9, delay 5, duplicate 0.5), guarded."""
+    base = builtin("nominal-guarded")
+    q, b = base.agents
+    return run_scenario(base.replace(
+        name="far-lossy", agents=(dataclasses.replace(q, position=(12.0, -8.0, 6.0)),
+                                  dataclasses.replace(b, position=(-6.0, 5.0, 0.0))),
+        network=NetworkConfig(loss=0.9, delay_steps=5, duplicate=0.5, resend=resend)))
+
+
+def test_rendezvous_needs_agreement_under_heavy_loss() -> None:
+    # without resends the copies of theta never meet: both agents meet their own stopping
+    # condition at steps where they disagree by far more than the tolerance, and that is not a
+    # rendezvous; the guard keeps the lander up
+    lost = _far_lossy("none")
+    a, s = lost.arrays, lost.summary
+    both_stopped = a["agent0_stop_met"] & a["agent1_stop_met"]
+    assert np.any(both_stopped & (a["theta_disagreement"] > 0.1))
+    assert not s["rendezvous"] and s["outcome"] == "airborne"
+    assert s["touchdowns_off_platform"] == 0
+    # with acknowledgements and resends they agree, then rendezvous, then land on the deck
+    acked = _far_lossy("ack")
+    a, s = acked.arrays, acked.summary
+    assert s["rendezvous"] and s["outcome"] == "landed"
+    k_rv = round(s["rendezvous_time"] / acked.scenario.dt)
+    assert a["theta_disagreement"][k_rv] <= AGREEMENT_TOLERANCE
+    assert s["touchdown_time"] > s["rendezvous_time"]
