@@ -202,6 +202,15 @@ class Agent:
         self._move_theta(np.asarray(theta, dtype=float))
         self.negotiating = True
 
+    def rebroadcast(self, step: int, t: float) -> Message | None:
+        """A re-broadcast of the theta held, with its version (``None`` for the initial theta):
+        the agreement round when every agent stops but their copies of theta differ."""
+        if not self.negotiating or self.stamp == (-1, -1):
+            return None
+        return Message(sender=self.index, t_sent=t, step=step,
+                       theta=(float(self.theta[0]), float(self.theta[1]), float(self.theta[2])),
+                       version=self.stamp, resend=True)
+
     def _move_theta(self, theta: FloatArray) -> None:
         delta = theta - self.theta
         if np.any(delta != 0.0):

@@ -15,7 +15,9 @@ Each sampling step ``t_k = k dt``:
 
 3. rendezvous is reached when every agent meets its stopping condition at the same step and
    they agree (every copy of theta within :data:`sim.landing.AGREEMENT_TOLERANCE` of the
-   others); the negotiation then ends (no more updates or messages);
+   others); the negotiation then ends (no more updates or messages). When every agent stops
+   but the copies differ (an update was lost), the agents holding the newest version broadcast
+   it again (a resend, :meth:`sim.agent.Agent.rebroadcast`) and the negotiation goes on;
 4. each plant integrates over ``[t_k, t_{k+1})`` under its input and disturbance;
 5. touchdown: the first sample at which a lander's height is within
    ``landing_tolerance`` of the deck plane; it is classified by :func:`sim.landing.
@@ -448,6 +450,15 @@ class _Loop:
                     agent.end_negotiation()
                 for guard in self.guards.values():
                     guard.start_descent()
+            elif all(r.stop_met for r in reports):
+                # every agent stops, but their copies of theta differ (a lost update): the
+                # holders of the newest version broadcast it again, and the negotiation goes on
+                newest = max(agent.stamp for agent in agents)
+                for agent in agents:
+                    message = agent.rebroadcast(k, t) if agent.stamp == newest else None
+                    if message is not None:
+                        self.channel.send(message, min_delay=self.min_delay)
+                        sent.append(message)
         w_k = [d(np.array([t]))[0] for d in self.disturbances]
         self.trace.add(t, step_negotiating, self.states, inputs, reports, w_k)
         if self.writer is not None:

@@ -231,19 +231,16 @@ def _far_lossy(resend: str) -> RunResult:
 
 
 def test_rendezvous_needs_agreement_under_heavy_loss() -> None:
-    # without resends the copies of theta never meet: both agents meet their own stopping
-    # condition at steps where they disagree by far more than the tolerance, and that is not a
-    # rendezvous; the guard keeps the lander up
-    lost = _far_lossy("none")
-    a, s = lost.arrays, lost.summary
+    # lost updates leave the copies of theta apart while both agents meet their own stopping
+    # condition: not a rendezvous; the newest version is broadcast again until they agree, and
+    # only then does the lander come down (on the deck)
+    result = _far_lossy("none")
+    a, s = result.arrays, result.summary
     both_stopped = a["agent0_stop_met"] & a["agent1_stop_met"]
     assert np.any(both_stopped & (a["theta_disagreement"] > 0.1))
-    assert not s["rendezvous"] and s["outcome"] == "airborne"
-    assert s["touchdowns_off_platform"] == 0
-    # with acknowledgements and resends they agree, then rendezvous, then land on the deck
-    acked = _far_lossy("ack")
-    a, s = acked.arrays, acked.summary
+    assert s["messages_resent"] > 0
     assert s["rendezvous"] and s["outcome"] == "landed"
-    k_rv = round(s["rendezvous_time"] / acked.scenario.dt)
+    k_rv = round(s["rendezvous_time"] / result.scenario.dt)
     assert a["theta_disagreement"][k_rv] <= AGREEMENT_TOLERANCE
     assert s["touchdown_time"] > s["rendezvous_time"]
+    assert s["touchdowns_off_platform"] == 0
