@@ -356,8 +356,8 @@ class _Loop:
             for q in self.landers:
                 if q in self.touchdowns:
                     continue
-                td = _touchdown(s, self.models, self.states, q, self.platforms, t_next,
-                                self.inputs[q], self.rendezvous_k is not None)
+                td = _lander_touchdown(s, self.models, self.states, q, self.platforms, t_next,
+                                       self.inputs[q], self.rendezvous_k is not None)
                 if td is not None:
                     self.touchdowns[q] = td
                     if self.touchdown is None:
@@ -576,9 +576,21 @@ def _agents_step(agents: list[Agent], channel: Channel, states: list[FloatArray]
     return sent, reports, inputs
 
 
-def _touchdown(s: Scenario, models: list[Model], states: list[FloatArray], q: int,
-               platforms: list[int], t: float, u: FloatArray,
-               after_rendezvous: bool) -> dict[str, Any] | None:
+def _touchdown(s: Scenario, models: list[Model], states: list[FloatArray], landers: list[int],
+               platforms: list[int], t: float) -> dict[str, Any] | None:
+    """The first lander within ``landing_tolerance`` of the deck plane (see
+    :func:`_lander_touchdown`; the sink rate at zero input, ``after_rendezvous`` false)."""
+    for q in landers:
+        td = _lander_touchdown(s, models, states, q, platforms, t, np.zeros(models[q].nu),
+                               False)
+        if td is not None:
+            return td
+    return None
+
+
+def _lander_touchdown(s: Scenario, models: list[Model], states: list[FloatArray], q: int,
+                      platforms: list[int], t: float, u: FloatArray,
+                      after_rendezvous: bool) -> dict[str, Any] | None:
     """Lander ``q``'s touchdown if it is within ``landing_tolerance`` of the deck plane: where,
     how fast (``speed``, the sink rate under its last input, m/s) and its outcome."""
     yq = models[q].C @ states[q]
