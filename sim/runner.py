@@ -680,45 +680,44 @@ def summarize(s: Scenario, arrays: dict[str, np.ndarray], models: list[Model],
     :func:`deadline_warnings`). ``rendezvous_time`` is null exactly when ``rendezvous`` is
     false. A run without a single step is never complete (``incomplete_reason`` says why).
     """
-    M = len(agents)
     if len(arrays["t"]) <= 1:
         reason = incomplete_reason or "no steps run"
         return {"scenario": s.name, "complete": False, "incomplete_reason": reason,
                 "dt": s.dt, "steps": 0, "landed": False, "rendezvous": False,
                 "rendezvous_time": None, "touchdown": False, "touchdown_time": None,
                 "landing_offset_xy": None, "failure_reason": f"incomplete: {reason}"}
-    K = len(arrays["t"]) - 1
-    disagreement = arrays["theta_disagreement"]
-    negotiated = disagreement[arrays["negotiating"][:len(disagreement)]]
+    log = RunLog.from_arrays(arrays)
+    K = log.steps
+    disagreement = log.theta_disagreement
+    negotiated = disagreement[log.negotiating[:len(disagreement)]]
     dt_ms = 1e3 * s.dt
-    usable = all(bool(np.all(np.isin(arrays[f"agent{i}_status"],
-                                     ("solved", "solved_inaccurate")))) for i in range(M))
-    fallback = int(sum(np.sum(arrays[f"agent{i}_fallback"]) for i in range(M)))
-    terminal_violated = int(sum(np.sum(~arrays[f"agent{i}_hard_satisfied"]) for i in range(M)))
-    step_ms = np.sum([arrays[f"agent{i}_timing_agent"] for i in range(M)], axis=0)
-    violation = max(constraint_violation(m, arrays[f"agent{i}_x"], arrays[f"agent{i}_u"])
-                    for i, m in enumerate(models))
+    usable = all(bool(np.all(np.isin(a.status, ("solved", "solved_inaccurate"))))
+                 for a in log.agents)
+    fallback = int(sum(np.sum(a.fallback) for a in log.agents))
+    terminal_violated = int(sum(np.sum(~a.hard_satisfied) for a in log.agents))
+    step_ms = np.sum([a.timing.agent for a in log.agents], axis=0)
+    violation = max(constraint_violation(m, a.x, a.u)
+                    for m, a in zip(models, log.agents, strict=True))
     messages = channel.counters.sent
     agent_rows = []
-    for i, (m, agent) in enumerate(zip(models, agents, strict=True)):
-        x_final = arrays[f"agent{i}_x"][-1]
+    for m, agent, a in zip(models, agents, log.agents, strict=True):
         agent_rows.append({
-            "kind": m.kind, "final_output": (m.C @ x_final).tolist(),
+            "kind": m.kind, "final_output": (m.C @ a.x[-1]).tolist(),
             "solver_settings": _settings_record(agent.mpc.backend),
-            "alpha_bar": agent.alpha_bar, "alpha_final": float(arrays[f"agent{i}_alpha"][-1]),
-            "alpha_max": float(np.max(arrays[f"agent{i}_alpha"])),
-            "alpha_exceeds_steps": int(np.sum(arrays[f"agent{i}_alpha_exceeds"])),
-            "theta_updates": int(np.sum(arrays[f"agent{i}_updated"])),
-            "fallback_steps": int(np.sum(arrays[f"agent{i}_fallback"])),
-            "warm_start_resets": int(np.sum(arrays[f"agent{i}_warm_start_reset"])),
-            "terminal_violated_steps": int(np.sum(~arrays[f"agent{i}_hard_satisfied"])),
-            "max_terminal_miss": float(np.max(arrays[f"agent{i}_terminal_miss"])),
-            "step_ms": _stats(arrays[f"agent{i}_timing_agent"][1:]),
-            "deadline_misses": int(np.sum(arrays[f"agent{i}_timing_agent"][1:] > dt_ms)),
-            "solve_ms": _stats(arrays[f"agent{i}_timing_solve"][1:]),
-            "trigger_ms": _stats(arrays[f"agent{i}_timing_trigger"][1:]),
+            "alpha_bar": agent.alpha_bar, "alpha_final": float(a.alpha[-1]),
+            "alpha_max": float(np.max(a.alpha)),
+            "alpha_exceeds_steps": int(np.sum(a.alpha_exceeds)),
+            "theta_updates": int(np.sum(a.updated)),
+            "fallback_steps": int(np.sum(a.fallback)),
+            "warm_start_resets": int(np.sum(a.warm_start_reset)),
+            "terminal_violated_steps": int(np.sum(~a.hard_satisfied)),
+            "max_terminal_miss": float(np.max(a.terminal_miss)),
+            "step_ms": _stats(a.timing.agent[1:]),
+            "deadline_misses": int(np.sum(a.timing.agent[1:] > dt_ms)),
+            "solve_ms": _stats(a.timing.solve[1:]),
+            "trigger_ms": _stats(a.timing.trigger[1:]),
         })
-    msg_theta = arrays["msg_theta"]
+    msg_theta = log.messages.theta
     path_length = float(np.sum(np.linalg.norm(np.diff(np.vstack([theta0, msg_theta]), axis=0),
                                               axis=1))) if len(msg_theta) else 0.0
     c = channel.counters
