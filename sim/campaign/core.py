@@ -100,7 +100,9 @@ class CampaignConfig:
         unknown = sorted(set(data) - known)
         if unknown:
             raise bad_value("config", unknown[0], f"one of {', '.join(sorted(known))}")
-        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
+        values: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v
+                                  for k, v in data.items()}
+        return cls(**values)
 
 
 def draw_scenario(config: CampaignConfig, run: int) -> Scenario:

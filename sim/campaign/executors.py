@@ -207,7 +207,7 @@ class DaskExecutor(_Closing):
                 self._cluster = LocalCluster(n_workers=self.n_workers or os.cpu_count() or 1,
                                              threads_per_worker=1, processes=self.processes,
                                              dashboard_address=None,
-                                             silence_logs=logging.WARNING)
+                                             silence_logs=logging.ERROR)
                 self._client = Client(self._cluster, set_as_default=False)
             logger.info("dask: %s, %d worker threads", self._client, self.workers)
         return self._client
@@ -221,7 +221,7 @@ class DaskExecutor(_Closing):
         window = self.window or 4 * self.workers
         tag = uuid.uuid4().hex[:8]
         index: dict[str, int] = {}
-        pending = as_completed()
+        pending = as_completed(loop=client.loop)
         queue = iter(enumerate(items))
 
         def submit_next() -> None:

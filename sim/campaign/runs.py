@@ -210,7 +210,9 @@ def tqdm_progress(name: str, total: int, initial: int = 0) -> tuple[Progress, Ca
     bar = tqdm(total=total, initial=initial, desc=name, unit="run", file=sys.stderr,
                mininterval=0.5, dynamic_ncols=True)
 
-    def update(done: int, _total: int) -> None:
+    def update(done: int, total: int) -> None:
+        if total != bar.total:  # a total that grows (the envelope's bisection rounds)
+            bar.total = total
         bar.update(done - bar.n)
 
     return update, bar.close

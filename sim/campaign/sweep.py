@@ -26,7 +26,7 @@ import dataclasses
 import itertools
 import math
 import re
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -188,9 +188,11 @@ def apply_param(scenario: Scenario, path: str, value: Any) -> Scenario:
             raise bad_value("--param", path, "a dotted path like network.loss")
         segments.append((match.group(1), int(match.group(2)) if match.group(2) else None))
     try:
-        return _set(scenario, segments, path, value)  # type: ignore[no-any-return]
-    except ConfigError:
-        raise
+        return _set(scenario, segments, path, value)
+    except ConfigError as exc:
+        if str(exc).startswith("--param"):
+            raise
+        raise ConfigError(f"--param {path}={value}: {exc}") from None
     except ValueError as exc:  # the dataclasses' own validation
         raise ConfigError(f"--param {path}={value}: {exc}") from None
 
@@ -369,10 +371,12 @@ def run_sweep(scenario: Scenario, params: Sequence[SweepParam], seeds: Sequence[
 
     own = executor is None
     executor = executor if executor is not None else ProcessExecutor()
+    callback: Progress | None = None
+    close: Callable[[], None] = lambda: None  # noqa: E731
     if progress is True:
         callback, close = tqdm_progress("sweep", len(items), len(done))
-    else:
-        callback, close = (progress or None), (lambda: None)
+    elif progress is not False:
+        callback = progress
     try:
         count = execute(todo, executor, on_row=on_row, progress=callback,
                         done_before=len(done), total=len(items))
@@ -474,7 +478,8 @@ SWEEP_COLUMNS = ("loss", "resend", "seed", "landed", "rendezvous", "messages_sen
 
 def loss_sweep(scenario: Scenario, losses: Iterable[float], seeds: Iterable[int], *,
                resends: Sequence[str] = ("none", "ack"), resend_after: int = 3,
-               executor: Executor | None = None) -> list[dict[str, Any]]:
+               executor: Executor | None = None,
+               progress: bool | Progress = False) -> list[dict[str, Any]]:
     """Run ``scenario`` for every loss probability, network seed and agreement mechanism.
 
     The sweep of ``network.loss`` x ``network.resend`` (:func:`run_sweep`) with
@@ -484,7 +489,8 @@ def loss_sweep(scenario: Scenario, losses: Iterable[float], seeds: Iterable[int]
     base = apply_param(scenario, "network.resend_after", resend_after)
     params = [SweepParam(path="network.loss", values=tuple(float(v) for v in losses)),
               SweepParam(path="network.resend", values=tuple(resends))]
-    result = run_sweep(base, params, [int(s) for s in seeds], executor=executor)
+    result = run_sweep(base, params, [int(s) for s in seeds], executor=executor,
+                       progress=progress)
     rows = [{"loss": r["network.loss"], "resend": r["network.resend"],
              **{k: r.get(k) for k in SWEEP_COLUMNS[2:]}} for r in result.rows]
     return sorted(rows, key=lambda r: (r["loss"], r["resend"], r["seed"]))

@@ -26,7 +26,9 @@ from pathlib import Path
 from typing import NoReturn
 
 from ltv_mpc.errors import LtvMpcError, SimulationError
-from sim.cli.argtypes import int_at_least, positive_float, probabilities, probability
+from sim.cli import campaign_cmd
+from sim.cli import envelope as envelope_cmd
+from sim.cli import sweep as sweep_cmd
 
 PROG = "ltv-mpc"
 
@@ -54,32 +56,10 @@ def _parser() -> argparse.ArgumentParser:
     sim.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     scen = sub.add_parser("scenarios", help="list the built-in scenarios")
     scen.add_argument("--show", metavar="NAME", help="print a scenario (or a file) as TOML")
-    camp = sub.add_parser("campaign", help="seeded soak of random scenarios")
-    camp.add_argument("--runs", type=int_at_least(1), required=True, help="number of runs")
-    camp.add_argument("--seed", type=int_at_least(0), default=0, help="campaign seed")
-    camp.add_argument("--out", type=Path, help="output directory "
-                      "(default runs/campaign-<seed>-<time>/)")
-    camp.add_argument("--workers", type=int_at_least(1), default=2,
-                      help="worker processes (default 2; 1 runs in this process)")
-    camp.add_argument("--duration", type=positive_float, default=20.0,
-                      help="simulated seconds per run (default 20)")
-    camp.add_argument("--max-wind", type=positive_float, default=8.0,
-                      help="largest wind acceleration, m/s^2 (default 8)")
-    camp.add_argument("--max-loss", type=probability, default=0.3,
-                      help="largest message-loss probability (default 0.3)")
-    camp.add_argument("--resend", choices=("none", "ack"), default="none",
-                      help="agreement mechanism under loss (default none, the paper's)")
-    camp.add_argument("--json", dest="json_path", help="also write the summary to FILE "
-                      "('-' for stdout)")
-    sweep = sub.add_parser("loss-sweep", help="landing and agreement against message loss")
-    sweep.add_argument("scenario", nargs="?", default="wind", help="built-in or TOML file "
-                       "(default wind)")
-    sweep.add_argument("--losses", type=probabilities, default=[0.0, 0.1, 0.3, 0.5],
-                       help="comma-separated loss probabilities (default 0,0.1,0.3,0.5)")
-    sweep.add_argument("--seeds", type=int_at_least(1), default=5,
-                       help="network seeds per loss (default 5)")
-    sweep.add_argument("--workers", type=int_at_least(1), default=2)
-    sweep.add_argument("--json", dest="json_path", help="also write the rows to FILE")
+    campaign_cmd.add_campaign(sub)
+    campaign_cmd.add_loss_sweep(sub)
+    sweep_cmd.add_sweep(sub)
+    envelope_cmd.add_envelope(sub)
     sub.add_parser("terminal", help="terminal-set report", add_help=False)
     sub.add_parser("bench", help="timing benchmark", add_help=False)
     return parser
@@ -123,46 +103,11 @@ def _scenarios(args: argparse.Namespace) -> int:
     return 0
 
 
-def _campaign(args: argparse.Namespace) -> int:
-    from sim.campaign import CampaignConfig, default_campaign_dir, make_executor, run_campaign
-    from sim.results import dumps_json
-
-    config = CampaignConfig(runs=args.runs, seed=args.seed, duration=args.duration,
-                            max_wind=args.max_wind, max_loss=args.max_loss, resend=args.resend)
-    out = args.out if args.out is not None else default_campaign_dir(args.seed)
-    result = run_campaign(config, out_dir=out, executor=make_executor(args.workers),
-                          progress=True)
-    s = result.summary
-    if args.json_path == "-":
-        print(dumps_json(s, indent=2))
-    else:
-        if args.json_path:
-            Path(args.json_path).write_text(dumps_json(s, indent=2) + "\n", encoding="utf-8")
-        print(f"campaign seed {args.seed}: {s['landed']}/{s['runs_done']} landed, "
-              f"{s['errors']} errors, {s['fallback_steps']} fallback steps; outputs in {out}")
-    return 0
-
-
-def _loss_sweep(args: argparse.Namespace) -> int:
-    from sim.analysis import format_table
-    from sim.campaign import loss_sweep, make_executor, sweep_table
-    from sim.results import dumps_json
-    from sim.scenario import load_scenario
-
-    scenario = load_scenario(args.scenario)
-    rows = loss_sweep(scenario, args.losses, range(args.seeds),
-                      executor=make_executor(args.workers))
-    table = sweep_table(rows)
-    if args.json_path:
-        Path(args.json_path).write_text(dumps_json({"rows": rows, "table": table}, indent=2)
-                                        + "\n", encoding="utf-8")
-    print(format_table(table))
-    return 0
-
-
 _COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
-    "simulate": _simulate, "scenarios": _scenarios, "campaign": _campaign,
-    "loss-sweep": _loss_sweep}
+    "simulate": _simulate, "scenarios": _scenarios,
+    "campaign": campaign_cmd.run_campaign_command,
+    "loss-sweep": campaign_cmd.run_loss_sweep_command,
+    "sweep": sweep_cmd.run_sweep_command, "envelope": envelope_cmd.run_envelope_command}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

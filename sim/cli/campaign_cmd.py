@@ -1,0 +1,148 @@
+"""``ltv-mpc campaign`` and ``ltv-mpc loss-sweep``, and the executor flags they share.
+
+``ltv-mpc campaign --runs N --seed S [--out DIR] [--executor serial|processes|dask]
+[--workers W] [--scheduler tcp://host:8786] [--save-trajectories] [--quiet] [--json FILE|-]``
+    A seeded soak of random scenarios (:mod:`sim.campaign`), stored run by run in ``DIR``.
+``ltv-mpc campaign --resume DIR``
+    Run only the runs missing from ``DIR`` (after a kill), with the config stored there.
+``ltv-mpc loss-sweep [SCENARIO] [--losses 0,0.1,...] [--seeds K]``
+    Landing rate, messages and theta disagreement per loss probability, without and with the
+    acknowledgement mechanism: the sweep of ``network.loss`` x ``network.resend``.
+
+Progress goes to stderr (a tqdm bar, ``--quiet`` silences it); with ``--json -`` stdout holds
+the JSON document only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from sim.cli.argtypes import int_at_least, positive_float, probabilities, probability
+
+
+def add_executor_args(parser: argparse.ArgumentParser) -> None:
+    """``--workers``, ``--executor``, ``--scheduler``, ``--quiet``."""
+    parser.add_argument("--workers", type=int_at_least(1), default=2,
+                        help="worker processes (default 2; 1 runs in this process unless "
+                        "--executor says otherwise)")
+    parser.add_argument("--executor", choices=("serial", "processes", "dask"),
+                        help="where the runs go (default dask for several workers or with a "
+                        "scheduler, serial for one)")
+    parser.add_argument("--scheduler", metavar="ADDRESS",
+                        help="a running Dask scheduler, tcp://host:8786 (default "
+                        "$DASK_SCHEDULER_ADDRESS, else a LocalCluster)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
+
+
+def executor_from(args: argparse.Namespace) -> Any:
+    """The executor the flags ask for."""
+    from sim.campaign import make_executor
+
+    return make_executor(args.workers, executor=args.executor, scheduler=args.scheduler)
+
+
+def write_json(doc: Any, target: str | None) -> None:
+    """Write ``doc`` to ``target`` (a path, ``'-'`` for stdout, ``None`` for nowhere)."""
+    from sim.results import dumps_json
+
+    if target is None:
+        return
+    text = dumps_json(doc, indent=2)
+    if target == "-":
+        sys.stdout.write(text + "\n")
+    else:
+        Path(target).write_text(text + "\n", encoding="utf-8")
+
+
+_CONFIG_FLAGS = ("runs", "seed", "duration", "max_wind", "max_loss", "resend")
+
+
+def add_campaign(sub: Any) -> None:
+    """Register ``campaign``."""
+    camp = sub.add_parser("campaign", help="seeded soak of random scenarios (resumable)")
+    camp.add_argument("--runs", type=int_at_least(1), help="number of runs")
+    camp.add_argument("--seed", type=int_at_least(0), help="campaign seed (default 0)")
+    camp.add_argument("--out", type=Path, help="output folder "
+                      "(default runs/campaign-<seed>-<time>/)")
+    camp.add_argument("--resume", type=Path, metavar="DIR",
+                      help="run the runs missing from DIR with the config stored there")
+    camp.add_argument("--duration", type=positive_float,
+                      help="simulated seconds per run (default 20)")
+    camp.add_argument("--max-wind", type=positive_float,
+                      help="largest wind acceleration, m/s^2 (default 8)")
+    camp.add_argument("--max-loss", type=probability,
+                      help="largest message-loss probability (default 0.3)")
+    camp.add_argument("--resend", choices=("none", "ack"),
+                      help="agreement mechanism under loss (default none, the paper's)")
+    camp.add_argument("--save-trajectories", action="store_true",
+                      help="also store each run's arrays (trajectories/run-NNNNNN.npz)")
+    add_executor_args(camp)
+    camp.add_argument("--json", dest="json_path", help="also write the summary to FILE "
+                      "('-' for stdout)")
+
+
+def run_campaign_command(args: argparse.Namespace) -> int:
+    """``ltv-mpc campaign``."""
+    from ltv_mpc.errors import ConfigError
+    from sim.campaign import CampaignConfig, default_campaign_dir, resume_config, run_campaign
+
+    given = [f for f in _CONFIG_FLAGS if getattr(args, f) is not None]
+    if args.resume is not None:
+        if given or args.out is not None:
+            raise ConfigError(f"--resume: got --{given[0].replace('_', '-') if given else 'out'}"
+                              ", expected no campaign flags (the config is stored in DIR)")
+        out = args.resume
+        config = resume_config(out)
+    else:
+        if args.runs is None:
+            raise ConfigError("--runs: missing, expected the number of runs (or --resume DIR)")
+        config = CampaignConfig(**{f: getattr(args, f) for f in given})
+        out = args.out if args.out is not None else default_campaign_dir(config.seed)
+    with executor_from(args) as executor:
+        result = run_campaign(config, out_dir=out, executor=executor,
+                              progress=not args.quiet, resume=args.resume is not None,
+                              save_trajectories=args.save_trajectories)
+    s = result.summary
+    write_json(s, args.json_path)
+    if args.json_path != "-":
+        again = (f"; {result.recomputed} runs recomputed, "
+                 f"{s['runs_done'] - result.recomputed} kept"
+                 if args.resume is not None else "")
+        print(f"campaign seed {config.seed}: {s['landed']}/{s['runs_done']} landed, "
+              f"{s['errors']} errors, {s['fallback_steps']} fallback steps{again}; "
+              f"outputs in {out}")
+    return 0
+
+
+def add_loss_sweep(sub: Any) -> None:
+    """Register ``loss-sweep``."""
+    sweep = sub.add_parser("loss-sweep", help="landing and agreement against message loss")
+    sweep.add_argument("scenario", nargs="?", default="wind", help="built-in or TOML file "
+                       "(default wind)")
+    sweep.add_argument("--losses", type=probabilities, default=[0.0, 0.1, 0.3, 0.5],
+                       help="comma-separated loss probabilities (default 0,0.1,0.3,0.5)")
+    sweep.add_argument("--seeds", type=int_at_least(1), default=5,
+                       help="network seeds per loss (default 5)")
+    add_executor_args(sweep)
+    sweep.add_argument("--json", dest="json_path", help="also write the rows to FILE "
+                       "('-' for stdout)")
+
+
+def run_loss_sweep_command(args: argparse.Namespace) -> int:
+    """``ltv-mpc loss-sweep``."""
+    from sim.analysis import format_table
+    from sim.campaign import loss_sweep, sweep_table
+    from sim.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    with executor_from(args) as executor:
+        rows = loss_sweep(scenario, args.losses, range(args.seeds), executor=executor,
+                          progress=not args.quiet)
+    table = sweep_table(rows)
+    write_json({"rows": rows, "table": table}, args.json_path)
+    if args.json_path != "-":
+        print(format_table(table))
+    return 0
