@@ -1,18 +1,22 @@
-"""Seeded campaigns: draws, executors, a small soak that never raises, interrupted campaigns."""
+"""Seeded campaigns: draws, a small soak that never raises, kills and resumes, the command."""
 
-import csv
 import json
 import math
+import multiprocessing
+import os
+import signal
+import time
 
 import pytest
 
 from ltv_mpc import ConfigError
 from sim.campaign import (
     CSV_COLUMNS,
+    TIMING_COLUMNS,
     CampaignConfig,
-    ProcessExecutor,
     SerialExecutor,
     draw_scenario,
+    load_campaign,
     run_campaign,
 )
 from sim.cli import main
@@ -42,12 +46,6 @@ def test_campaign_config_errors(kwargs, field):
         CampaignConfig(**kwargs)
 
 
-def test_process_executor_runs_on_two_workers_and_reports_failures():
-    results = dict(ProcessExecutor(2).map_unordered(math.sqrt, [4.0, -1.0, 9.0]))
-    assert results[0] == 2.0 and results[2] == 3.0 and isinstance(results[1], ValueError)
-    assert dict(SerialExecutor().map_unordered(math.sqrt, [-1.0]))[0].args
-
-
 @pytest.mark.slow
 def test_small_campaign_never_raises_and_every_failure_has_a_reason(tmp_path):
     config = CampaignConfig(runs=20, seed=11, duration=12.0)
@@ -59,12 +57,18 @@ def test_small_campaign_never_raises_and_every_failure_has_a_reason(tmp_path):
     assert all(r["reason"] is None for r in rows if r["landed"])
     assert result.summary["complete"] and result.summary["runs_done"] == 20
     assert result.summary["landed"] >= 15  # measured: see docs/robustness.md
-    with (tmp_path / "campaign.csv").open() as f:
-        written = list(csv.DictReader(f))
-    assert len(written) == 20 and list(written[0]) == list(CSV_COLUMNS)
+    frame = load_campaign(tmp_path)
+    assert list(frame.columns) == list(CSV_COLUMNS) and len(frame) == 20
+    assert frame["landed"].sum() == result.summary["landed"]
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["complete"] is True and summary["landed"] == result.summary["landed"]
-    assert load_scenario(tmp_path / "scenarios" / "run-0004.toml") == draw_scenario(config, 4)
+    failed = [r["run"] for r in rows if not r["landed"]]
+    assert sorted(p.name for p in (tmp_path / "scenarios").iterdir()) == [
+        f"run-{i:06d}.toml" for i in failed]
+    if failed:
+        i = failed[0]
+        assert load_scenario(tmp_path / "scenarios" / f"run-{i:06d}.toml") == \
+            draw_scenario(config, i)
 
 
 class _Interrupted:
@@ -74,21 +78,84 @@ class _Interrupted:
         for i, item in enumerate(items):
             if i == 2:
                 raise KeyboardInterrupt
-            yield i, {**dict.fromkeys(CSV_COLUMNS), "run": item[0], "landed": True}
+            yield i, ({**dict.fromkeys(CSV_COLUMNS), "run": item.run, "seed": item.seed,
+                       "landed": True}, None)
 
 
-def test_interrupted_campaign_keeps_the_completed_rows(tmp_path):
+def test_interrupted_campaign_keeps_the_completed_rows_and_resumes_the_rest(tmp_path):
+    config = CampaignConfig(runs=5)
     with pytest.raises(KeyboardInterrupt):
-        run_campaign(CampaignConfig(runs=5), out_dir=tmp_path, executor=_Interrupted())
+        run_campaign(config, out_dir=tmp_path, executor=_Interrupted())
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["complete"] is False and summary["runs_done"] == 2
-    assert len((tmp_path / "campaign.csv").read_text().splitlines()) == 3
+    assert load_campaign(tmp_path)["run"].tolist() == [0, 1]
+    with pytest.raises(ConfigError, match="another config"):
+        run_campaign(CampaignConfig(runs=6), out_dir=tmp_path, resume=True,
+                     executor=_Interrupted())
+    with pytest.raises(ConfigError, match="resume"):
+        run_campaign(config, out_dir=tmp_path, executor=_Interrupted())
+
+
+def _campaign_child(out, config):
+    run_campaign(config, out_dir=out, executor=SerialExecutor())
+
+
+def _journaled(out):
+    rows = out / "rows"
+    return sum(p.read_text().count("\n") for p in rows.glob(".pending-*")) if rows.is_dir() \
+        else 0
+
+
+def _strip(rows):
+    return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]
 
 
 @pytest.mark.slow
-def test_campaign_command(tmp_path, capsys):
+def test_a_campaign_killed_with_sigkill_resumes_to_the_rows_of_a_clean_run(tmp_path):
+    config = CampaignConfig(runs=8, seed=5, duration=4.0)
+    clean = run_campaign(config, out_dir=tmp_path / "clean", executor=SerialExecutor())
+    killed = tmp_path / "killed"
+    # a forked child inherits the compiled kernels (a spawned one would compile them again)
+    child = multiprocessing.get_context("fork").Process(target=_campaign_child,
+                                                        args=(killed, config))
+    child.start()
+    deadline = time.monotonic() + 120
+    while _journaled(killed) < 3 and child.is_alive() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    os.kill(child.pid, signal.SIGKILL)
+    child.join()
+    assert child.exitcode == -signal.SIGKILL
+    kept = load_campaign(killed)
+    assert 3 <= len(kept) < config.runs
+    assert json.loads((killed / "summary.json").read_text())["complete"] is False
+    resumed = run_campaign(config, out_dir=killed, executor=SerialExecutor(), resume=True)
+    assert resumed.recomputed == config.runs - len(kept)
+    assert resumed.summary["complete"] and resumed.summary["runs_recomputed"] == \
+        resumed.recomputed
+    assert _strip(resumed.rows) == _strip(clean.rows)
+    again = run_campaign(config, out_dir=killed, executor=SerialExecutor(), resume=True)
+    assert again.recomputed == 0
+
+
+@pytest.mark.slow
+def test_campaign_command_writes_a_store_and_resumes(tmp_path, capsys):
     out = tmp_path / "c"
     assert main(["campaign", "--runs", "2", "--seed", "3", "--workers", "1", "--duration", "4",
-                 "--out", str(out)]) == 0
+                 "--out", str(out), "--save-trajectories"]) == 0
     assert "campaign seed 3:" in capsys.readouterr().out
-    assert (out / "campaign.csv").is_file() and (out / "summary.json").is_file()
+    for name in ("store.json", "summary.json", "campaign.csv", "trajectories/run-000001.npz"):
+        assert (out / name).is_file(), name
+    assert len(load_campaign(out)) == 2
+    assert main(["campaign", "--resume", str(out), "--quiet", "--json", "-"]) == 0
+    captured = capsys.readouterr()
+    assert json.loads(captured.out)["runs_recomputed"] == 0 and captured.err == ""
+
+
+def test_campaign_command_errors_are_one_line(tmp_path, capsys):
+    assert main(["campaign", "--resume", str(tmp_path), "--runs", "3"]) == 2
+    assert main(["campaign", "--seed", "1"]) == 2
+    assert main(["campaign", "--resume", str(tmp_path / "none")]) == 2
+    assert main(["campaign", "--runs", "2", "--executor", "serial", "--scheduler",
+                 "tcp://h:8786"]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 4 and all(line.startswith("ltv-mpc: error: ") for line in lines)
