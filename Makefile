@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 export MPLBACKEND := Agg
 
-.PHONY: demo test bench lint typecheck layers docs notebooks docs-figures docs-results clean
+.PHONY: demo test bench lint typecheck layers docs notebooks docs-figures docs-results envelope-data docs-envelope clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -50,6 +50,15 @@ notebooks: $(STAMP)
 # Runs the paper's scenarios, saves their summaries in docs/results/, renders README + docs.
 docs-results: $(STAMP)
 	$(BIN)/python tools/docs_results.py run
+
+# The disturbance envelope of the paper's wind setup: about a thousand runs (long), saved as JSON.
+envelope-data: $(STAMP)
+	$(BIN)/ltv-mpc envelope wind --directions 8 --seeds 2 --tolerance 1 --duration 15 \
+		--out runs/envelope --json docs/envelope/envelope.json
+
+# docs/envelope.md and its polar plot from the saved JSON (seconds).
+docs-envelope: $(STAMP)
+	$(BIN)/python tools/docs_envelope.py docs
 
 docs-figures: $(STAMP)
 	$(BIN)/python tools/docs_figures.py docs

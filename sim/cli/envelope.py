@@ -107,6 +107,7 @@ def run_envelope_command(args: argparse.Namespace) -> int:
                                 progress=bar)
     finally:
         close()
+    data["command"] = _command_line(args, scenario, config)
     write_json(data, str(out / "envelope.json"))
     plot_envelope(data, out / "envelope.png")
     write_json(data, args.json_path)
@@ -115,3 +116,20 @@ def run_envelope_command(args: argparse.Namespace) -> int:
         print(f"{data['runs']} runs; outputs in {out}")
     return 0
 
+
+
+def _command_line(args: argparse.Namespace, scenario: Any, config: Any) -> str:
+    """The command that reproduces ``config`` (every setting explicit)."""
+    from sim.campaign.envelope import agent_label
+
+    parts = ["ltv-mpc envelope", str(args.scenario)]
+    parts += [f"--agent {agent_label(scenario, a)}" for a in config.agents]
+    parts += [f"--terminal {','.join(config.terminals)}", f"--directions {config.directions}",
+              f"--seeds {config.seeds}", f"--max-magnitude {config.max_magnitude:g}",
+              f"--tolerance {config.tolerance:g}", f"--landing-rate {config.landing_rate:g}",
+              f"--gust-std {config.gust_std:g}"]
+    if config.window is not None:
+        parts.append(f"--window {config.window[0]:g}:{config.window[1]:g}")
+    if config.duration is not None:
+        parts.append(f"--duration {config.duration:g}")
+    return " ".join(parts)
