@@ -358,7 +358,7 @@ def run_campaign(config: CampaignConfig, *, out_dir: str | Path | None = None,
                 else sorted(memory, key=lambda r: r["run"]))
         summary = campaign_summary(config, rows, complete=complete and len(rows) == config.runs,
                                    elapsed_s=time.perf_counter() - t0, executor=name,
-                                   session=session, recomputed=len(todo) if resume else 0)
+                                   session=session, recomputed=len(session) if resume else 0)
         if out is not None:
             results.write_summary(out / "summary.json", summary)
             if summary["complete"]:

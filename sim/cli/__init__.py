@@ -4,11 +4,10 @@
     Run a scenario in closed loop and write its outputs (see :mod:`sim.results`).
 ``ltv-mpc scenarios [--show NAME]``
     List the built-in scenarios, or print one as TOML.
-``ltv-mpc campaign --runs N --seed S [--out DIR] [--workers W] [--duration D] ...``
-    A seeded soak of random scenarios (:mod:`sim.campaign`): ``campaign.csv`` and a summary.
-``ltv-mpc loss-sweep [SCENARIO] [--losses 0,0.1,...] [--seeds K] [--workers W] [--json FILE]``
-    Landing rate, messages and theta disagreement per loss probability, without and with the
-    acknowledgement mechanism (``resend = "ack"``).
+``ltv-mpc campaign``, ``ltv-mpc loss-sweep`` (:mod:`sim.cli.campaign_cmd`), ``ltv-mpc sweep``
+(:mod:`sim.cli.sweep`), ``ltv-mpc envelope`` (:mod:`sim.cli.envelope`)
+    Seeded campaigns (resumable), parameter sweeps and the disturbance envelope
+    (:mod:`sim.campaign`).
 ``ltv-mpc terminal ...``, ``ltv-mpc bench ...``
     Terminal-set report and timing benchmark (other packages; imported on use).
 
