@@ -27,6 +27,7 @@ import os
 import uuid
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from types import TracebackType
 from typing import Any, Protocol
 
@@ -123,13 +124,17 @@ class ProcessExecutor(_Closing):
     def map_unordered(self, fn: Callable[[Any], Any],
                       items: Sequence[Any]) -> Iterator[tuple[int, Any]]:
         """Yield ``(i, fn(items[i]))`` as the workers finish; pending work is cancelled on exit."""
-        pool = self._get_pool()
         futures: dict[Future[Any], int] = {}
         queue = iter(enumerate(items))
 
         def submit_next() -> None:
             for i, item in queue:
-                futures[pool.submit(fn, item)] = i
+                try:
+                    future = self._get_pool().submit(fn, item)
+                except BrokenProcessPool:  # a worker died: the pool is unusable, start afresh
+                    self.close(wait=False)
+                    future = self._get_pool().submit(fn, item)
+                futures[future] = i
                 return
 
         for _ in range(self.window):
@@ -206,7 +211,7 @@ class DaskExecutor(_Closing):
             else:
                 self._cluster = LocalCluster(n_workers=self.n_workers or os.cpu_count() or 1,
                                              threads_per_worker=1, processes=self.processes,
-                                             dashboard_address=None,
+                                             dashboard_address=":0",
                                              silence_logs=logging.ERROR)
                 self._client = Client(self._cluster, set_as_default=False)
             logger.info("dask: %s, %d worker threads", self._client, self.workers)

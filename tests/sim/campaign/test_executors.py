@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Sequence
 
 import dask
@@ -98,3 +99,16 @@ def test_dask_executor_keeps_a_bounded_window_on_a_local_cluster():
         results = dict(ex.map_unordered(math.sqrt, [4.0, -1.0]))
         assert ex.workers == 2
     assert results[0] == 2.0 and isinstance(results[1], ValueError)
+
+
+def _die_on_two(x: float) -> float:
+    if x == 2.0:
+        os._exit(1)  # a worker that dies (a segfault in a native library, an OOM kill)
+    return x
+
+
+def test_a_dead_worker_is_a_result_and_the_pool_starts_afresh():
+    with ProcessExecutor(1, window=1) as ex:
+        results = dict(ex.map_unordered(_die_on_two, [1.0, 2.0, 3.0, 4.0]))
+    assert results[0] == 1.0 and isinstance(results[1], Exception)
+    assert results[3] == 4.0  # the runs after the crash still run
