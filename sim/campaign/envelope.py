@@ -335,20 +335,21 @@ def plot_envelope(data: Mapping[str, Any], path: str | Path) -> Path:
         phi = np.radians([r["direction_deg"] for r in rows] + [rows[0]["direction_deg"]])
         mag = [r["magnitude"] for r in rows] + [rows[0]["magnitude"]]
         color = f"C{j}"
-        ax.plot(phi, mag, marker="o", color=color, label=f"{agent}, terminal={terminal}")
+        style = {"marker": "os^v"[j % 4], "linestyle": "-" if j % 2 == 0 else "--",
+                 "markersize": 7 - 1.5 * (j % 2)}
+        ax.plot(phi, mag, color=color, label=f"{agent}, terminal={terminal}", **style)
         capped = [r for r in rows if r["capped"]]
         if capped:
             ax.plot(np.radians([r["direction_deg"] for r in capped]), [top] * len(capped),
-                    "o", mfc="white", color=color)
+                    style["marker"], mfc="white", color=color)
         ren = [r["renegotiation"] if r["renegotiation"] is not None else top for r in rows]
         ax.plot(phi, [*ren, ren[0]], ":", color=color, alpha=0.8)
     ax.set_ylim(0.0, top * 1.05)
     ax.set_title(f"{data['scenario']}: largest tolerated wind (m/s$^2$) by direction\n"
                  "dotted: theta renegotiated beyond this magnitude", fontsize="medium")
-    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize="small")
-    fig.tight_layout()
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=2, fontsize="small")
     out = Path(path)
-    fig.savefig(out, dpi=110)
+    fig.savefig(out, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return out
 
@@ -420,8 +421,53 @@ def render_markdown(data: Mapping[str, Any], *, figure: str, command: str) -> st
                         "limited by": ", ".join(limits) or "–",
                         "theta renegotiated from (m/s², min–max)":
                             f"{min(ren):.2f}–{max(ren):.2f}" if ren else "–"})
-    lines += [format_table(summary), "", "## By direction (m/s², 0° = +x, counter-clockwise)", "",
+    lines += [format_table(summary), "", "## What it shows", "", *_observations(data), "",
+              "## By direction (m/s², 0° = +x, counter-clockwise)", "",
               format_table(envelope_table(data)), "",
               "Reproduce: `" + command + "` (writes the JSON), then `make docs-envelope` "
               "(this page and the figure from the JSON).", ""]
     return "\n".join(lines)
+
+
+def _observations(data: Mapping[str, Any]) -> list[str]:
+    """Plain statements computed from ``data`` (so that they cannot go stale)."""
+    cfg = data["config"]
+    out = []
+    if cfg["seeds"] * (1 - cfg["landing_rate"]) < 1:
+        out.append(f"- With {cfg['seeds']} seeds a landing rate of at least "
+                   f"{cfg['landing_rate']:.0%} means that every seed lands.")
+    for agent in dict.fromkeys(r["agent"] for r in data["rows"]):
+        rows = [r for r in data["rows"] if r["agent"] == agent]
+        mags = [r["magnitude"] for r in rows]
+        capped = sum(r["capped"] for r in rows)
+        limits = sorted({r["limited_by"] for r in rows if r["limited_by"]})
+        ren = [r["renegotiation"] for r in rows if r["renegotiation"] is not None]
+        text = (f"- Wind on **{agent}**: tolerated {min(mags):.2f}–{max(mags):.2f} m/s² over "
+                f"the directions and terminal modes")
+        if capped:
+            text += f" ({capped} of {len(rows)} reach the upper end, {cfg['max_magnitude']:g})"
+        if limits:
+            text += "; beyond it the runs fail by " + " / ".join(
+                {"landing": "landing (rate below the threshold)",
+                 "qp": "QP (a fallback step or a failed solve)"}.get(x, x) for x in limits)
+        if ren:
+            text += (f"; theta is renegotiated from {min(ren):.2f}–{max(ren):.2f} m/s² "
+                     "(more theta updates than without wind)")
+        out.append(text + ".")
+        before = sum(r["renegotiation"] is not None and r["renegotiation"] <= r["magnitude"]
+                     for r in rows)
+        out.append(f"  In {before} of {len(rows)} cases theta is renegotiated at or below the "
+                   "tolerated magnitude (the agents agree on a new theta and still land); in "
+                   f"{len(rows) - before} the landing fails first.")
+        terminals = list(dict.fromkeys(r["terminal"] for r in rows))
+        if "none" in terminals and len(terminals) > 1:
+            free = {r["direction_deg"]: r["magnitude"] for r in rows if r["terminal"] == "none"}
+            for t in (t for t in terminals if t != "none"):
+                diff = [free[r["direction_deg"]] - r["magnitude"] for r in rows
+                        if r["terminal"] == t]
+                lower = [d for d in diff if d > 0]
+                out.append(f"  Terminal constraints ({t}) lower its envelope in {len(lower)} of "
+                           f"{len(diff)} directions" + (f", by at most {max(lower):.2f} m/s²"
+                                                        if lower else "")
+                           + f" (the bracket is {cfg['tolerance']:g} m/s² wide).")
+    return out

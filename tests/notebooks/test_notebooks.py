@@ -20,7 +20,7 @@ FIGURES = {
     "02_terminal_sets.ipynb": 2,
     "03_timing.ipynb": 3,
     "04_communication.ipynb": 2,
-    "05_envelope.ipynb": 1,
+    "05_envelope.ipynb": 2,
 }
 
 CHECK_KERNEL = "import sys\nprint(sys.prefix)"
