@@ -7,6 +7,7 @@ import os
 from collections.abc import Sequence
 
 import dask
+import distributed  # noqa: F401 -- its config defaults, before dask.config.set
 import pytest
 
 from ltv_mpc import ConfigError
