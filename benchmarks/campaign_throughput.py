@@ -6,7 +6,8 @@ steady-state runs per second (each worker's first run, which pays its start: imp
 compilation, left out, see :func:`sim.campaign.core.throughput`), the per-run overhead in the
 worker (wall time minus the run's sampling steps, over the steps) and over the whole campaign
 (steady wall time x workers minus the steps, over the steps), the speed-up of 2 workers over 1
-and the load average before and after. ``--store DIR`` also times the store: rows of the
+and the load average before and after; ``--repeats`` rounds of (1 worker, 2 workers),
+interleaved, the best round of each compared. ``--store DIR`` also times the store: rows of the
 campaign in ``DIR`` written through :class:`sim.campaign.store.RunStore` (journal + Parquet
 parts) against one Parquet file per run.
 
@@ -14,7 +15,8 @@ Pin BLAS to one thread (``OPENBLAS_NUM_THREADS=1``) and quote ratios, not absolu
 
 Usage::
 
-    python -m benchmarks.campaign_throughput [--runs 40] [--duration 6] [--store runs/c2000]
+    python -m benchmarks.campaign_throughput [--runs 40] [--duration 6] [--repeats 2]
+                                             [--store runs/c2000]
 """
 
 from __future__ import annotations
@@ -89,13 +91,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--runs", type=int, default=40)
     parser.add_argument("--duration", type=float, default=6.0)
     parser.add_argument("--store", type=Path, help="a campaign folder to take rows from")
+    parser.add_argument("--repeats", type=int, default=2,
+                        help="rounds of (1 worker, 2 workers); the best of each is compared")
     args = parser.parse_args(argv)
     out: dict[str, Any] = {"load_before": os.getloadavg(), "cpus": os.cpu_count()}
     if args.store is not None:
         out["store"] = store_cost(args.store)
-    one = measure(args.runs, args.duration, 1)
-    two = measure(args.runs, args.duration, 2)
-    out.update(one_worker=one, two_workers=two, load_after=os.getloadavg())
+    rounds = []
+    for _ in range(args.repeats):  # interleaved, so both see the same machine state
+        rounds.append({"load": os.getloadavg()[0],
+                       "one_worker": measure(args.runs, args.duration, 1),
+                       "two_workers": measure(args.runs, args.duration, 2)})
+    out.update(rounds=rounds, load_after=os.getloadavg())
+
+    def best(key: str) -> dict[str, Any]:
+        return max((r[key] for r in rounds), key=lambda b: b.get("steady_runs_per_s") or 0.0)
+
+    one, two = best("one_worker"), best("two_workers")
     if one.get("steady_runs_per_s") and two.get("steady_runs_per_s"):
         out["speedup_2_over_1"] = two["steady_runs_per_s"] / one["steady_runs_per_s"]
     print(json.dumps(out, indent=2))
