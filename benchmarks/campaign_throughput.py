@@ -97,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
     out: dict[str, Any] = {"load_before": os.getloadavg(), "cpus": os.cpu_count()}
     if args.store is not None:
         out["store"] = store_cost(args.store)
-    rounds = []
+    rounds: list[dict[str, Any]] = []
     for _ in range(args.repeats):  # interleaved, so both see the same machine state
         rounds.append({"load": os.getloadavg()[0],
                        "one_worker": measure(args.runs, args.duration, 1),

@@ -335,7 +335,7 @@ def plot_envelope(data: Mapping[str, Any], path: str | Path) -> Path:
         phi = np.radians([r["direction_deg"] for r in rows] + [rows[0]["direction_deg"]])
         mag = [r["magnitude"] for r in rows] + [rows[0]["magnitude"]]
         color = f"C{j}"
-        style = {"marker": "os^v"[j % 4], "linestyle": "-" if j % 2 == 0 else "--",
+        style: dict[str, Any] = {"marker": "os^v"[j % 4], "linestyle": "-" if j % 2 == 0 else "--",
                  "markersize": 7 - 1.5 * (j % 2)}
         ax.plot(phi, mag, color=color, label=f"{agent}, terminal={terminal}", **style)
         capped = [r for r in rows if r["capped"]]
