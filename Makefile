@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 export MPLBACKEND := Agg
 
-.PHONY: demo test bench lint typecheck layers docs notebooks docs-figures docs-results bench-record clean
+.PHONY: demo test bench lint typecheck layers docs notebooks docs-figures docs-results bench-record envelope-data docs-envelope clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -56,6 +56,15 @@ docs-results: $(STAMP)
 bench-record: $(STAMP)
 	$(BIN)/ltv-mpc bench --json docs/results/bench.json --out runs/bench
 	$(BIN)/python -m sim.bench.report docs/results/bench.json docs/benchmark.md
+
+# The disturbance envelope of the paper's wind setup: about a thousand runs (long), saved as JSON.
+envelope-data: $(STAMP)
+	$(BIN)/ltv-mpc envelope wind --directions 8 --seeds 2 --tolerance 1 --duration 15 \
+		--out runs/envelope --json docs/envelope/envelope.json
+
+# docs/envelope.md and its polar plot from the saved JSON (seconds).
+docs-envelope: $(STAMP)
+	$(BIN)/python tools/docs_envelope.py docs
 
 docs-figures: $(STAMP)
 	$(BIN)/python tools/docs_figures.py docs

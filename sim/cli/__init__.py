@@ -5,10 +5,12 @@
     Run a scenario in closed loop and write its outputs (:mod:`sim.cli.simulate`).
 ``ltv-mpc scenarios [--show NAME]``
     List the built-in scenarios with their descriptions, or print one as TOML.
-``ltv-mpc campaign --runs N --seed S``
-    A seeded soak of random scenarios (:mod:`sim.campaign`): ``campaign.csv`` and a summary.
-``ltv-mpc loss-sweep [SCENARIO]``
-    Landing and agreement per loss probability, without and with acknowledgements.
+``ltv-mpc campaign``, ``ltv-mpc loss-sweep`` (:mod:`sim.cli.campaign_cmd`), ``ltv-mpc sweep``
+(:mod:`sim.cli.sweep`), ``ltv-mpc envelope`` (:mod:`sim.cli.envelope`)
+    Seeded campaigns (resumable, on Dask or processes), parameter sweeps and the disturbance
+    envelope (:mod:`sim.campaign`).
+``ltv-mpc fly NAME|FILE``
+    Each agent and the plant as separate processes over zenoh (:mod:`sim.cli.fly`).
 ``ltv-mpc terminal ...``, ``ltv-mpc bench ...``
     Terminal-set report and timing benchmark (other packages; imported on use).
 
@@ -28,15 +30,20 @@ from collections.abc import Callable, Sequence
 from importlib import metadata
 from typing import NoReturn
 
-from sim.cli import campaign, delegate, fly, loss_sweep, scenarios, simulate
+from sim.cli import campaign_cmd, delegate, fly, scenarios, simulate
+from sim.cli import envelope as envelope_cmd
+from sim.cli import sweep as sweep_cmd
 from sim.cli.interrupt import describe, exit_code, signals_as_interrupts
 from sim.cli.output import OutputError
 
 PROG = "ltv-mpc"
 
 _COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
-    "simulate": simulate.run, "scenarios": scenarios.run, "campaign": campaign.run,
-    "loss-sweep": loss_sweep.run, "fly": fly.run}
+    "simulate": simulate.run, "scenarios": scenarios.run,
+    "campaign": campaign_cmd.run_campaign_command,
+    "loss-sweep": campaign_cmd.run_loss_sweep_command,
+    "sweep": sweep_cmd.run_sweep_command, "envelope": envelope_cmd.run_envelope_command,
+    "fly": fly.run}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -65,8 +72,10 @@ def parser() -> argparse.ArgumentParser:
                            parser_class=_Parser)
     simulate.add_parser(sub)
     scenarios.add_parser(sub)
-    campaign.add_parser(sub)
-    loss_sweep.add_parser(sub)
+    campaign_cmd.add_campaign(sub)
+    campaign_cmd.add_loss_sweep(sub)
+    sweep_cmd.add_sweep(sub)
+    envelope_cmd.add_envelope(sub)
     fly.add_parser(sub)
     for name, text in delegate.COMMANDS.items():
         sub.add_parser(name, help=text, add_help=False)

@@ -198,11 +198,14 @@ def test_simulate_progress_is_on_stderr_and_quiet_silences_it(short, tmp_path, c
     assert captured.err == "" and captured.out.count("\n") == 1
 
 
-def test_campaign_progress_has_a_line_per_run(tmp_path, capfd):
+def test_campaign_progress_is_a_bar_on_stderr_and_quiet_silences_it(tmp_path, capfd):
     assert main(["campaign", "--runs", "2", "--workers", "1", "--duration", "0.3",
-                 "--out", str(tmp_path / "c")]) == 0
-    err = capfd.readouterr().err
-    assert "campaign seed 0: 1/2 runs: run " in err and "campaign seed 0: 2/2 runs: run " in err
+                 "--executor", "serial", "--out", str(tmp_path / "c")]) == 0
+    captured = capfd.readouterr()
+    assert "campaign" in captured.err and "2/2" in captured.err and "2/2" not in captured.out
+    assert main(["campaign", "--runs", "2", "--workers", "1", "--duration", "0.3",
+                 "--executor", "serial", "--quiet", "--out", str(tmp_path / "q")]) == 0
+    assert "2/2 [" not in capfd.readouterr().err
 
 
 def test_human_summary_line_is_rounded_and_says_missing_values_in_words(tmp_path):
