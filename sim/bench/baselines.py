@@ -36,7 +36,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ltv_mpc.discretize import linearize, rk4_step, rollout
+from ltv_mpc.discretize import linearize, rk4_into, rk4_step, rollout
 from ltv_mpc.errors import DimensionError, bad_value
 from ltv_mpc.models.base import FloatArray, Model
 from ltv_mpc.validation import horizon_steps as _horizon_steps
@@ -190,7 +190,7 @@ def casadi_dynamics(model: Model) -> Any:
 
 
 def casadi_rk4(model: Model, h: float) -> Any:
-    """One RK4 step of length ``h`` seconds as a CasADi SX function, as in :mod:`discretize`.
+    """One RK4 step of length ``h`` seconds as a CasADi SX function: :mod:`discretize`'s own.
 
     Returns
     -------
@@ -199,14 +199,12 @@ def casadi_rk4(model: Model, h: float) -> Any:
     """
     import casadi as ca
 
-    f = casadi_dynamics(model)
     x = ca.SX.sym("x", model.nx)
     u = ca.SX.sym("u", model.nu)
-    k1 = f(x, u)
-    k2 = f(x + 0.5 * h * k1, u)
-    k3 = f(x + 0.5 * h * k2, u)
-    k4 = f(x + h * k3, u)
-    x_next = x + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    params = [float(v) for v in model.parameter_vector()]
+    x_next, k, xs = (ca.SX.zeros(model.nx) for _ in range(3))
+    with _casadi_numpy_calls():  # the project's one RK4, traced on SX symbols
+        rk4_into(type(model).rhs_kernel, x, u, params, float(h), None, False, x_next, k, xs)
     return ca.Function("F", [x, u], [x_next], ["x", "u"], ["x_next"])
 
 
