@@ -152,6 +152,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="fraction of the kappa bound, in [0, 1) (default 0.9)")
     parser.add_argument("--points", type=int, default=2000,
                         help="initial states of the simulation check (default 2000)")
+    parser.add_argument("--quiet", "-q", action="store_true",
+                        help="no progress lines on standard error")
     parser.add_argument("--json", metavar="FILE", help="also write the results as JSON to FILE "
                         "('-': to standard output, which then carries nothing else; the "
                         "report goes to standard error)")
@@ -193,7 +195,10 @@ def terminal_command(argv: list[str] | None = None) -> int:
         return 2
     kinds = [args.agent] if args.agent else list(PAPER_KINDS)
     reports: list[AgentReport] = []
-    for kind in kinds:
+    for n, kind in enumerate(kinds, start=1):
+        if not args.quiet:  # progress: a cache miss computes for seconds (the check simulates)
+            print(f"{PROG}: {kind} ({n}/{len(kinds)}): terminal ingredients and their "
+                  f"check on {args.points} initial states", file=sys.stderr, flush=True)
         try:
             reports.append(agent_report(kind, kappa=args.kappa,
                                         kappa_fraction=args.kappa_fraction,

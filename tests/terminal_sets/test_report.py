@@ -40,13 +40,21 @@ def test_json_output(tmp_path, capsys):
     ["--kappa-fraction", "1.2"],
 ])
 def test_bad_kappa_is_one_line_and_exit_2(argv, capsys):
-    assert terminal_command(argv) == 2
+    assert terminal_command([*argv, "--quiet"]) == 2
     captured = capsys.readouterr()
     lines = captured.err.strip().splitlines()
     assert len(lines) == 1
     assert "kappa" in lines[0] and "[0, " in lines[0]
     assert "Traceback" not in captured.err
     assert captured.out == ""
+
+
+def test_progress_lines_on_stderr_and_quiet_silences_them(capsys):
+    assert terminal_command(["--agent", "boat", "--points", "20"]) == 0
+    err = capsys.readouterr().err
+    assert err.startswith("ltv-mpc terminal: boat (1/1): terminal ingredients")
+    assert terminal_command(["--agent", "boat", "--points", "20", "--quiet"]) == 0
+    assert capsys.readouterr().err == ""
 
 
 def test_usage_error_is_one_line(capsys):
