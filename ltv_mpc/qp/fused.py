@@ -24,7 +24,7 @@ from __future__ import annotations
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -35,87 +35,13 @@ from ltv_mpc.models.kernels import kernel_module, source_digest
 from ltv_mpc.qp.layout import QPLayout
 
 
-class Pattern(NamedTuple):
-    """Where the step's values go in the QP's fixed pattern (int64 index maps, bound once).
-
-    ``pos_Ad[k, e]`` / ``pos_Bd[k, e]``: position in ``A.data`` of entry ``e`` of stage ``k``'s
-    dynamics block, whose row and column in ``A_k`` / ``B_k`` are ``(ai[e], aj[e])`` /
-    ``(bi[e], bj[e])``; ``rows_init`` (nx,), ``rows_dyn`` (N, nx), ``rows_ubox`` (N, nu): rows of
-    the initial state, the dynamics and the input boxes; ``x_cols`` (N + 1, nx), ``u_cols``
-    (N, nu), ``s_col``: the columns of the states, inputs and terminal slack.
-    """
-
-    pos_Ad: Any
-    ai: Any
-    aj: Any
-    pos_Bd: Any
-    bi: Any
-    bj: Any
-    rows_init: Any
-    rows_dyn: Any
-    rows_ubox: Any
-    x_cols: Any
-    u_cols: Any
-    s_col: int
-
-
-class Linearization(NamedTuple):
-    """The reference and its RK4 sensitivities: ``X_ref`` (N + 1, nx), ``Ad`` (N, nx, nx),
-    ``Bd`` (N, nx, nu), ``F`` (N, nx) (``x+ = A x + B u + c``, ``c = F - A X_ref - B U_ref``)."""
-
-    X_ref: Any
-    Ad: Any
-    Bd: Any
-    F: Any
-
-
-class StageCost(NamedTuple):
-    """The paper's cost about ``(x_bar, u_bar)``: weights ``Q`` (nx, nx), ``R`` (nu, nu), ``Pt``
-    (nx, nx), sampling period ``dt`` (s); ``proximal`` (the cold start's proximal weight) and
-    ``slack_linear`` (the terminal slack's linear cost) change from step to step."""
-
-    Q: Any
-    R: Any
-    Pt: Any
-    dt: float
-    proximal: float
-    slack_linear: float
-
-
-class QPValues(NamedTuple):
-    """The QP's values written in place: ``A_data``, ``q``, ``lo``, ``hi`` and the primal warm
-    start ``z``."""
-
-    A_data: Any
-    q: Any
-    lo: Any
-    hi: Any
-    z: Any
-
-
-class InputBox(NamedTuple):
-    """The input box ``[u_lower, u_upper]`` (nu,) and the trust region half-widths ``trust``
-    (nu,) about the reference."""
-
-    u_lower: Any
-    u_upper: Any
-    trust: Any
-
-
 @njit(cache=True)
-def _write(x0: Any, U_ref: Any, lin: Any, pat: Any, cost: Any, box: Any, x_bar: Any,
-           u_bar: Any, val: Any) -> None:
-    """Write one step into the QP: :class:`Linearization` ``lin`` into :class:`QPValues` ``val``
-    through :class:`Pattern` ``pat``, with :class:`StageCost` ``cost`` and :class:`InputBox`
-    ``box``."""
-    X_ref, Ad, Bd, F = lin.X_ref, lin.Ad, lin.Bd, lin.F
-    pos_Ad, ai, aj, pos_Bd, bi, bj = pat.pos_Ad, pat.ai, pat.aj, pat.pos_Bd, pat.bi, pat.bj
-    rows_init, rows_dyn, rows_ubox = pat.rows_init, pat.rows_dyn, pat.rows_ubox
-    x_cols, u_cols, s_col = pat.x_cols, pat.u_cols, pat.s_col
-    Q, R, Pt, dt = cost.Q, cost.R, cost.Pt, cost.dt
-    proximal, slack_linear = cost.proximal, cost.slack_linear
-    u_lower, u_upper, trust = box.u_lower, box.u_upper, box.trust
-    A_data, q, lo, hi, z = val.A_data, val.q, val.lo, val.hi, val.z
+def _write(x0: Any, U_ref: Any, X_ref: Any, Ad: Any,
+           Bd: Any, F: Any, A_data: Any, pos_Ad: Any, ai: Any, aj: Any, pos_Bd: Any, bi: Any,
+           bj: Any, q: Any, lo: Any, hi: Any, z: Any, rows_init: Any, rows_dyn: Any,
+           rows_ubox: Any, x_cols: Any, u_cols: Any, s_col: int, Q: Any, R: Any, Pt: Any,
+           dt: float, x_bar: Any, u_bar: Any, proximal: float, slack_linear: float,
+           u_lower: Any, u_upper: Any, trust: Any) -> None:
     N = U_ref.shape[0]
     nx = x0.shape[0]
     nu = U_ref.shape[1]
@@ -296,14 +222,19 @@ def add_cut_and_write(A_data: Any, pos_cut: Any, lo: Any, hi: Any, rows_term: An
 
 
 @njit(cache=True)
-def _write_and_cut(x0: Any, U_ref: Any, lin: Any, pat: Any, cost: Any, box: Any, x_bar: Any,
-                   u_bar: Any, val: Any, pos_cut: Any, rows_term: Any, G: Any, count: int,
+def _write_and_cut(x0: Any, U_ref: Any, X_ref: Any, Ad: Any, Bd: Any, F: Any, A_data: Any,
+                   pos_Ad: Any, ai: Any, aj: Any, pos_Bd: Any, bi: Any, bj: Any, q: Any, lo: Any,
+                   hi: Any, z: Any, rows_init: Any, rows_dyn: Any, rows_ubox: Any, x_cols: Any,
+                   u_cols: Any, s_col: int, Q: Any, R: Any, Pt: Any, dt: float, x_bar: Any,
+                   u_bar: Any, proximal: float, slack_linear: float, u_lower: Any, u_upper: Any,
+                   trust: Any, pos_cut: Any, rows_term: Any, G: Any, count: int,
                    alpha: float) -> bool:
     """:func:`_write`, then the cut at the reference's terminal state (``add_cut_and_write``)."""
-    _write(x0, U_ref, lin, pat, cost, box, x_bar, u_bar, val)
-    X_ref = lin.X_ref
-    return add_cut_and_write(val.A_data, pos_cut, val.lo, val.hi, rows_term, G, count,
-                             X_ref[X_ref.shape[0] - 1], x_bar, cost.Pt, alpha)
+    _write(x0, U_ref, X_ref, Ad, Bd, F, A_data, pos_Ad, ai, aj, pos_Bd, bi, bj, q, lo, hi, z,
+           rows_init, rows_dyn, rows_ubox, x_cols, u_cols, s_col, Q, R, Pt, dt, x_bar, u_bar,
+           proximal, slack_linear, u_lower, u_upper, trust)
+    return add_cut_and_write(A_data, pos_cut, lo, hi, rows_term, G, count,
+                             X_ref[X_ref.shape[0] - 1], x_bar, Pt, alpha)
 
 
 @njit(cache=True)
@@ -445,19 +376,15 @@ class StepWriter:
         self.u_range = self.u_upper - self.u_lower
         ai, aj = layout.A_pattern
         bi, bj = layout.B_pattern
-
-        def ints(a: Any) -> Any:
-            return np.ascontiguousarray(a, dtype=np.int64)
-
-        self.pattern = Pattern(
-            pos_Ad=ints(layout.pos_Ad.reshape(N, -1)), ai=ints(ai), aj=ints(aj),
-            pos_Bd=ints(layout.pos_Bd.reshape(N, -1)), bi=ints(bi), bj=ints(bj),
-            rows_init=ints(layout.rows_init), rows_dyn=ints(layout.rows_dyn),
-            rows_ubox=ints(layout.rows_ubox), x_cols=ints(layout.x_cols),
-            u_cols=ints(layout.u_cols), s_col=int(layout.s_col))
-        self.lin = Linearization(X_ref=np.empty((N + 1, nx)), Ad=np.empty((N, nx, nx)),
-                                 Bd=np.empty((N, nx, nu)), F=np.empty((N, nx)))
-        self.X_ref, self.Ad, self.Bd, self.F = self.lin
+        self._ints = tuple(np.ascontiguousarray(a, dtype=np.int64) for a in (
+            layout.pos_Ad.reshape(N, -1), ai, aj, layout.pos_Bd.reshape(N, -1), bi, bj))
+        self._rows = tuple(np.ascontiguousarray(a, dtype=np.int64) for a in (
+            layout.rows_init, layout.rows_dyn, layout.rows_ubox, layout.x_cols,
+            layout.u_cols))
+        self.X_ref = np.empty((N + 1, nx))
+        self.Ad = np.empty((N, nx, nx))
+        self.Bd = np.empty((N, nx, nu))
+        self.F = np.empty((N, nx))
         self.z = np.empty(layout.n)
         self._out = np.empty(6)
 
@@ -482,11 +409,9 @@ class StepWriter:
         ``G`` and writes the cut rows (:func:`add_cut_and_write`); returns whether it added one.
         """
         lay = self.layout
-        args = (x0, U_ref, self.lin, self.pattern,
-                StageCost(Q=self.Q, R=self.R, Pt=self.Pt, dt=self.dt, proximal=float(proximal),
-                          slack_linear=float(slack_linear)),
-                InputBox(u_lower=self.u_lower, u_upper=self.u_upper, trust=trust), x_bar, u_bar,
-                QPValues(A_data=lay.A.data, q=q, lo=lo, hi=hi, z=self.z))
+        args = (x0, U_ref, self.X_ref, self.Ad, self.Bd, self.F, lay.A.data, *self._ints, q, lo,
+                hi, self.z, *self._rows, lay.s_col, self.Q, self.R, self.Pt, self.dt, x_bar,
+                u_bar, float(proximal), float(slack_linear), self.u_lower, self.u_upper, trust)
         if cuts is None:
             write: Any = _write
             write(*args)
@@ -512,7 +437,7 @@ class StepWriter:
         Y = np.empty((N + 1, self.C.shape[0]))
         Y_nom = np.empty((N + 1, self.C.shape[0]))
         out = self._out
-        self._read(z, self.pattern.x_cols, self.pattern.u_cols, U_ref, self.u_lower, self.u_upper,
+        self._read(z, self._rows[3], self._rows[4], U_ref, self.u_lower, self.u_upper,
                    self.u_range, x0, self.p, self.dt, self.C, self.Q, self.R, self.Pt,
                    self.dt, x_bar, u_bar, X, U, X_nom, Y, Y_nom, out)
         numbers = PlanNumbers(gap=float(out[0]), cost=float(out[1]), distance=float(out[2]),
