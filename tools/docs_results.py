@@ -28,6 +28,8 @@ CASES: tuple[tuple[str, str, dict[str, Any], str], ...] = (
      "with terminal constraints: fewer, smaller updates than without"),
     ("wind-no-terminal", "wind-no-terminal", {},
      "lands; bigger θ changes, the boat moves towards the quadcopter (Fig. 5)"),
+    ("nominal-guarded", "nominal-guarded", {}, "(ours) nominal with the descent guard"),
+    ("wind-boat", "wind-boat", {}, "(ours) a 1.5 m/s² gust on the boat, guarded landing"),
 )
 
 
