@@ -8,6 +8,7 @@ records and ``logs/``.
 from __future__ import annotations
 
 import argparse
+import sys
 from typing import Any
 
 from sim.cli.argtypes import positive_float
@@ -63,12 +64,10 @@ def run(args: argparse.Namespace) -> int:
             scenario = scenario.replace(duration=args.duration)
         kills = [Kill.parse(k) for k in args.kill]
         out = args.out if args.out is not None else default_out_dir(f"{scenario.name}-fly")
-        if not args.quiet:
-            io.say(f"{scenario.name}: starting {len(scenario.agents)} agent processes and "
-                   "the plant (the first start compiles kernels)")
         result = fly(scenario, out_dir=out, realtime=args.realtime, connect=args.connect,
                      kills=kills, safe_height=args.safe_height,
-                     ready_timeout=args.ready_timeout)
+                     ready_timeout=args.ready_timeout,
+                     on_progress=None if args.quiet else _to_stderr)
     s = result.summary
     io.write_json(s)
     rendezvous = (f"rendezvous at {seconds(s.get('rendezvous_time'), '?')}"
@@ -87,3 +86,7 @@ def run(args: argparse.Namespace) -> int:
                f"theta latency {lat['median']:.2f} / {lat['p99']:.2f} / {lat['max']:.2f} ms "
                "median / p99 / max")
     return 0 if s.get("complete") else 1
+
+
+def _to_stderr(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)

@@ -26,7 +26,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
@@ -103,6 +103,7 @@ def check_scenario(s: Scenario, kills: Sequence[Kill]) -> None:
 def fly(scenario: Scenario, *, out_dir: str | Path, realtime: bool = False,
         connect: Sequence[str] = (), kills: Sequence[Kill] = (), safe_height: float = 1.0,
         ready_timeout: float = 600.0, step_timeout: float = 60.0,
+        on_progress: Callable[[str], None] | None = None,
         run_id: str | None = None) -> FlyResult:
     """Run ``scenario`` with one OS process per agent and one plant process over zenoh.
 
@@ -159,9 +160,12 @@ def fly(scenario: Scenario, *, out_dir: str | Path, realtime: bool = False,
     try:
         watch = _Watch(session, keys, [agent_name(i) for i in range(len(scenario.agents))])
         procs = _start(cfg, len(scenario.agents), out, logs)
+        if on_progress is not None:
+            on_progress(f"{scenario.name}: {len(procs)} processes warming up (the first start "
+                        "compiles kernels)")
         watch.wait_ready(procs, ready_timeout)
         session.put(keys.start, dumps_json({"t0": time.time() + 0.3}).encode())
-        _supervise(procs, watch, kills, scenario, events, step_timeout)
+        _supervise(procs, watch, kills, scenario, events, step_timeout, on_progress)
     except BaseException as exc:
         reason = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
         raise
@@ -232,9 +236,12 @@ def _start(cfg: FlyConfig, n_agents: int, out: Path,
 
 
 def _supervise(procs: dict[str, subprocess.Popen[bytes]], watch: _Watch, kills: Sequence[Kill],
-               s: Scenario, events: dict[str, Any], step_timeout: float) -> None:
-    """Until the plant exits: carry out the kills, note early exits."""
+               s: Scenario, events: dict[str, Any], step_timeout: float,
+               on_progress: Callable[[str], None] | None = None) -> None:
+    """Until the plant exits: carry out the kills, note early exits, report the plant's clock
+    (``on_progress``, at most once a second of wall time)."""
     pending = sorted(kills, key=lambda k: k.t)
+    next_report = time.monotonic() + 1.0
     limit = time.monotonic() + 4.0 * s.duration + 2.0 * step_timeout + 60.0
     while procs["plant"].poll() is None:
         if time.monotonic() > limit:
@@ -242,6 +249,9 @@ def _supervise(procs: dict[str, subprocess.Popen[bytes]], watch: _Watch, kills: 
         with watch.cond:
             watch.cond.wait(0.05)
             t = watch.t
+        if on_progress is not None and time.monotonic() >= next_report:
+            on_progress(f"{s.name}: plant at t = {t:.1f} s of {s.duration:g} s")
+            next_report = time.monotonic() + 1.0
         while pending and t >= pending[0].t:
             kill = pending.pop(0)
             p = procs[agent_name(kill.agent)]
