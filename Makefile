@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml | $(BIN)/python
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/ltv-mpc simulate nominal --out runs/demo
+	$(BIN)/ltv-mpc simulate nominal --out runs/demo --force
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
