@@ -82,12 +82,7 @@ def vector(name: str, value: ArrayLike, size: int) -> FloatArray:
     ConfigError
         If an entry is not a finite real number.
     """
-    arr = real_array(name, value)
-    if arr.shape != (size,):
-        raise DimensionError(f"{name}: got shape {arr.shape}, expected ({size},)")
-    if not np.all(np.isfinite(arr)):
-        raise bad_value(name, arr.tolist(), "finite values")
-    return arr
+    return matrix(name, value, (size,))
 
 
 def matrix(name: str, value: ArrayLike, shape: Sequence[int]) -> FloatArray:
