@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 export MPLBACKEND := Agg
 
-.PHONY: demo test bench lint typecheck layers docs notebooks docs-figures docs-results bench-record envelope-data docs-envelope docs-scale fleet-scaling fleet-scaling-doc clean
+.PHONY: demo test bench lint typecheck layers docs notebooks docs-figures docs-results bench-record envelope-data docs-envelope docs-scale fleet-scaling fleet-scaling-doc far-starts far-starts-doc clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -60,12 +60,21 @@ bench-record: $(STAMP)
 # Fleet scaling (2, 4, 8, 16 agents): measured into docs/results/fleet-scaling.json, rendered
 # into docs/fleets.md (fleet-scaling-doc renders only, from the saved JSON).
 fleet-scaling: $(STAMP)
-	$(BIN)/python -m sim.bench.fleet --pairs 1 2 4 8 --repeats 3 --duration 4 \
-		--json docs/results/fleet-scaling.json
+	$(BIN)/python -m sim.bench.fleet --pairs 1 2 4 8 --repeats 5 --duration 4 \
+		--evict-mb 2 8 32 --json docs/results/fleet-scaling.json
 	$(BIN)/python -m sim.bench.fleet --render docs/results/fleet-scaling.json docs/fleets.md
 
 fleet-scaling-doc: $(STAMP)
 	$(BIN)/python -m sim.bench.fleet --render docs/results/fleet-scaling.json docs/fleets.md
+
+# Bounds in the QP's plans far from the origin, absolute coordinates against deviations:
+# measured into docs/results/far-starts.json, rendered into docs/tuning.md (-doc: render only).
+far-starts: $(STAMP)
+	$(BIN)/python -m benchmarks.far_starts --json docs/results/far-starts.json
+	$(BIN)/python -m benchmarks.far_starts --render docs/results/far-starts.json docs/tuning.md
+
+far-starts-doc: $(STAMP)
+	$(BIN)/python -m benchmarks.far_starts --render docs/results/far-starts.json docs/tuning.md
 
 # The disturbance envelope of the paper's wind setup: some 400 runs (long), saved as JSON.
 envelope-data: $(STAMP)

@@ -98,10 +98,12 @@ class MPCOptions:
         final theta by 5 cm, docs/tuning.md, "Hard bounds").
     deviations
         Whether the backends solve the QP in deviations from the step's reference
-        (``QPProblem.origin``) rather than in absolute coordinates. A solver's relative
-        tolerances then mean the same far from the origin of the state space as near it (the
-        plans 1 km away are as accurate as next to the target); near it they are tighter than
-        in absolute coordinates, and OSQP needs several times more iterations (docs/tuning.md,
+        (``QPProblem.origin``) rather than in absolute coordinates, the terminal slack
+        measured from the least one the reference needs (cuts and polytope; the cone's stays
+        absolute). A solver's relative tolerances then mean the same far from the origin of
+        the state space as near it (OSQP's plans 1 km away keep the bounds as closely as next
+        to the target), and they are tighter than in absolute coordinates: OSQP needs several
+        times more iterations near the target and many times more far from it (docs/tuning.md,
         "Hard bounds"). The bounds hold on the plant either way.
     time_budget_ms
         Hard budget of one real-time step, in milliseconds, from the call of

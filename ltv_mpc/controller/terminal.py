@@ -112,6 +112,29 @@ class Terminal(ABC):
         writer.assemble(problem.q, problem.l, problem.u, step.x0, step.U_ref, step.x_bar,
                         step.u_bar, step.proximal, step.slack_weight, step.trust)
         self.write_rows(step.x_bar, alpha)
+        self.shift_slack(writer, step.x_bar, alpha)
+
+    def reference_slack(self, d: FloatArray, alpha: float) -> float:
+        """The least slack with which a terminal state at ``d = x_N - x_bar`` meets the rows.
+
+        For the ellipsoid (its cone, or any set of its tangent cuts ``g^T d <= ||d||_P``) it
+        is ``max(||d||_P - alpha, 0)``; 0 without a slack.
+        """
+        if not self.has_slack:
+            return 0.0
+        return max(float(np.sqrt(max(float(d @ self.P @ d), 0.0))) - alpha, 0.0)
+
+    def shift_slack(self, writer: StepWriter, x_bar: FloatArray, alpha: float) -> None:
+        """With the QP in deviations, measure the slack from the reference's own.
+
+        The origin (:attr:`QPProblem.origin`, the writer's reference ``z``) then meets the
+        terminal rows, and no row value grows with the distance to the set: far from it the
+        slack is of the order of that distance, and a solver's relative tolerance with it.
+        """
+        problem, layout = self._problem(), self._layout()
+        if problem.shifted:
+            d = writer.z[layout.x_cols[-1]] - x_bar
+            writer.z[layout.s_col] = self.reference_slack(d, alpha)
 
     def write_rows(self, x_bar: FloatArray, alpha: float) -> None:
         """Move the terminal rows to the centre ``x_bar`` and radius ``alpha`` (P-norm)."""
@@ -203,6 +226,12 @@ class InnerPolytope(_Exact):
         problem, layout = self._problem(), self._layout()
         problem.u[layout.rows_term] = self.polytope.h * alpha + self.polytope.H @ x_bar
 
+    def reference_slack(self, d: FloatArray, alpha: float) -> float:
+        """``max(max_i (H d - alpha h)_i, 0)`` (0 without a slack)."""
+        if not self.has_slack:
+            return 0.0
+        return max(float(np.max(self.polytope.H @ d - alpha * self.polytope.h)), 0.0)
+
     def set_up(self, x_bar: FloatArray, alpha: float) -> None:
         """The rows' coefficients ``H`` and their bounds."""
         self._problem().set_terminal_rows(self.polytope.H,
@@ -221,6 +250,11 @@ class ExactCone(_Exact):
         if cone is not None:
             cone.x_bar = x_bar
             cone.alpha = alpha
+
+    def shift_slack(self, writer: StepWriter, x_bar: FloatArray, alpha: float) -> None:
+        """The slack stays measured from 0: the cone is for interior-point backends, whose
+        tolerances are relative to the data's norms, not to the row values, and a reference
+        on the cone's boundary made Clarabel fail a step (``numerical_error``, 1 km up)."""
 
     def set_up(self, x_bar: FloatArray, alpha: float) -> None:
         """The cone, with ``L`` the Cholesky factor of ``P``."""
@@ -265,6 +299,7 @@ class CuttingPlanes(Terminal):
                            cuts=(self.normals, self.count, alpha)):
             self.count += 1
             self.fresh_slots.append(slot)
+        self.shift_slack(writer, step.x_bar, alpha)
 
     def after_setup(self, x_bar: FloatArray, alpha: float) -> None:
         """Write the remembered cuts' rows."""

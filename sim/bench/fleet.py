@@ -19,6 +19,10 @@ fleet size the median over repeats of:
 
 Sizes are interleaved within each repeat, BLAS and OpenMP are pinned to one thread, and the
 JSON carries the load average, so that ratios are read side by side.
+
+``--evict-mb 2 4 8`` adds the cache experiment: the smallest fleet again, with a buffer of
+each size written after every step, in the same repeats. If the first pair's step grows
+with the buffer as it does with the fleet, the growth is its data leaving the cache.
 """
 
 from __future__ import annotations
@@ -61,40 +65,60 @@ def pairs_scenario(n: int, *, duration: float = 3.0, solver: str = "osqp") -> Sc
                     solver=solver, landing=LandingConfig(mode="guarded"))
 
 
-def _one(s: Scenario) -> dict[str, Any]:
+def _one(s: Scenario, evict_mb: float = 0.0) -> dict[str, Any]:
+    """One run's figures; with ``evict_mb``, a buffer of that size is written after every
+    step (the work other agents' steps would do between two of one agent's)."""
     from sim.runner import run_scenario
 
     marks: dict[str, float] = {}
+    buffer = np.zeros(int(evict_mb * 2**20) // 8) if evict_mb > 0 else None
 
     def phase(text: str) -> None:
         marks["loop" if text.startswith("running") else "setup"] = time.perf_counter()
 
+    def evict(_info: Any) -> None:
+        if buffer is not None:
+            np.add(buffer, 1.0, out=buffer)
+
     t0 = time.perf_counter()
-    result = run_scenario(s, on_phase=phase)
+    result = run_scenario(s, on_phase=phase, on_step=evict if buffer is not None else None)
     t1 = time.perf_counter()
     summary = result.summary
     per_agent = [row["step_ms"]["median"] for row in summary["agents"]]
     n = len(per_agent) // 2
+    # two phases of compiled work of a fixed size: they grow only if the data got slower
+    phases = {key: 0.5 * sum(float(np.median(getattr(result.log.agents[i].timing, key)[1:]))
+                             for i in (0, n)) for key in ("assemble", "in_solver")}
     return {"wall_s": t1 - t0, "setup_s": marks["loop"] - t0, "loop_s": t1 - marks["loop"],
             "agent_step_ms": float(np.median(per_agent)),
             "first_pair_step_ms": 0.5 * (per_agent[0] + per_agent[n]),
+            "first_pair_assemble_ms": phases["assemble"],
+            "first_pair_in_solver_ms": phases["in_solver"],
             "agent_step_ms_max": float(np.max(per_agent)),
             "step_ms": summary["step_ms"]["median"], "steps": summary["steps"],
             "touchdowns": sum(r["touchdown_time"] is not None for r in summary["landers"])}
 
 
 def fleet_record(pairs: Sequence[int], *, repeats: int = 3, duration: float = 3.0,
-                 solver: str = "osqp") -> dict[str, Any]:
-    """The scaling record: one row per fleet size, medians over interleaved repeats."""
+                 solver: str = "osqp", evict_mb: Sequence[float] = ()) -> dict[str, Any]:
+    """The scaling record: one row per fleet size, medians over interleaved repeats.
+
+    With ``evict_mb``, also one row per size of the smallest fleet run with a buffer of that
+    many MiB written after every step (``evicted``), interleaved with the others: how much
+    its agents' step grows once their data has left the cache, as in a larger fleet.
+    """
     from sim.bench.threads import pinned_threads
 
     with pinned_threads(1) as pinned:
         scenarios = {n: pairs_scenario(n, duration=duration, solver=solver) for n in pairs}
         _one(pairs_scenario(1, duration=0.2, solver=solver))  # compile / load the kernels
         runs: dict[int, list[dict[str, Any]]] = {n: [] for n in pairs}
+        evicted: dict[float, list[dict[str, Any]]] = {mb: [] for mb in evict_mb}
         for _ in range(repeats):
             for n in pairs:
                 runs[n].append(_one(scenarios[n]))
+            for mb in evict_mb:
+                evicted[mb].append(_one(scenarios[pairs[0]], evict_mb=mb))
     rows = []
     for n in pairs:
         keys = runs[n][0].keys()
@@ -108,9 +132,23 @@ def fleet_record(pairs: Sequence[int], *, repeats: int = 3, duration: float = 3.
         row["loop_ratio_per_agent"] = row["loop_ratio"] / scale
         row["agent_step_ratio"] = row["agent_step_ms"] / base["agent_step_ms"]
         row["first_pair_ratio"] = row["first_pair_step_ms"] / base["first_pair_step_ms"]
+    evicted_rows = []
+    for mb, rs in evicted.items():
+        row = {k: float(np.median([r[k] for r in rs])) for k in rs[0]}
+        evicted_rows.append({**row, "agents": base["agents"], "evict_mb": mb,
+                             "first_pair_ratio": row["first_pair_step_ms"]
+                             / base["first_pair_step_ms"]})
     load = os.getloadavg() if hasattr(os, "getloadavg") else None
     return {"solver": solver, "duration_s": duration, "repeats": repeats, "rows": rows,
-            "load_average": list(load) if load else None, "threads": pinned}
+            "evicted": evicted_rows, "load_average": list(load) if load else None,
+            "threads": pinned}
+
+
+def _phases(row: dict[str, Any]) -> str:
+    """``assemble / in_solver`` of the first pair, ms (records before they were kept: -)."""
+    if "first_pair_assemble_ms" not in row:
+        return "-"
+    return f"{row['first_pair_assemble_ms']:.4f} / {row['first_pair_in_solver_ms']:.3f}"
 
 
 def render(doc: dict[str, Any]) -> str:
@@ -121,13 +159,23 @@ def render(doc: dict[str, Any]) -> str:
              "",
              "| agents | groups | loop s | loop / smallest | per agent | agent step ms "
              "(median of medians) | first pair's step ms | first pair / smallest | "
-             "all agents' step ms |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "its assemble / in-solver ms | all agents' step ms |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for r in doc["rows"]:
         lines.append(f"| {r['agents']:.0f} | {r['groups']:.0f} | {r['loop_s']:.2f} | "
                      f"{r['loop_ratio']:.2f}x | {r['loop_ratio_per_agent']:.2f}x | "
                      f"{r['agent_step_ms']:.3f} | {r['first_pair_step_ms']:.3f} | "
-                     f"{r['first_pair_ratio']:.2f}x | {r['step_ms']:.2f} |")
+                     f"{r['first_pair_ratio']:.2f}x | {_phases(r)} | {r['step_ms']:.2f} |")
+    if doc.get("evicted"):
+        lines += ["", "The smallest fleet again, with a buffer written after every step "
+                      "(its agents' data then leaves the cache, as other agents' steps make "
+                      "it do in a larger fleet; `--evict-mb`), in the same repeats:", "",
+                  "| agents | buffer written per step (MiB) | first pair's step ms | "
+                  "first pair / smallest | its assemble / in-solver ms |", "|---|---|---|---|---|"]
+        for r in doc["evicted"]:
+            lines.append(f"| {r['agents']:.0f} | {r['evict_mb']:g} | "
+                         f"{r['first_pair_step_ms']:.3f} | {r['first_pair_ratio']:.2f}x | "
+                         f"{_phases(r)} |")
     return "\n".join(lines) + "\n"
 
 
@@ -153,6 +201,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--duration", type=float, default=3.0,
                         help="simulated seconds per run (default 3: no touchdown)")
     parser.add_argument("--solver", default="osqp", help="backend (default osqp)")
+    parser.add_argument("--evict-mb", type=float, nargs="*", default=[], metavar="MIB",
+                        help="also run the smallest fleet with a buffer of each size written "
+                             "after every step (the cache experiment)")
     parser.add_argument("--json", type=Path, help="save the record here")
     parser.add_argument("--render", type=Path, nargs=2, metavar=("JSON", "PAGE"),
                         help="only render the saved record JSON into PAGE's fleet-scaling block")
@@ -160,11 +211,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.render is not None:
         render_into(*args.render)
         return 0
-    if any(n < 1 for n in args.pairs) or args.repeats < 1 or not args.duration > 0:
-        print("sim.bench.fleet: --pairs, --repeats >= 1 and --duration > 0", file=sys.stderr)
+    if (any(n < 1 for n in args.pairs) or args.repeats < 1 or not args.duration > 0
+            or any(not mb > 0 for mb in args.evict_mb)):
+        print("sim.bench.fleet: --pairs, --repeats >= 1, --duration > 0 and --evict-mb > 0",
+              file=sys.stderr)
         return 2
     doc = fleet_record(args.pairs, repeats=args.repeats, duration=args.duration,
-                       solver=args.solver)
+                       solver=args.solver, evict_mb=args.evict_mb)
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")

@@ -218,3 +218,44 @@ def test_the_tightened_rows_and_the_deviations_hold_the_bounds_too():
         X, U, plans = _closed_loop(mpc, x0, theta, steps)
         assert max(constraint_excess(mpc.model, X, U).values()) <= TOLERANCE
         assert not any(p.fallback for p in plans)
+
+
+def test_in_deviations_osqp_plans_1_km_up_keep_the_bound_to_its_tolerance():
+    """With the QP in deviations the terminal slack is measured from the reference's own, so
+    no row value grows with the distance: OSQP's plans 1 km up keep |vz| <= 4 to about its
+    tolerance (``eps_abs + eps_rel |row|`` with rows of order 1), not to 1e-3 of 5 km."""
+    mpc = _controller("quad", deviations=True)
+    lay, prob = mpc.layout, mpc.problem
+    _, x0, theta, _, _, _ = CASES["quad-z1000"]
+    _, _, plans = _closed_loop(mpc, x0, theta, 12)
+    worst = max(max(constraint_excess(mpc.model, np.asarray(p.states)[1:],
+                                      np.asarray(p.inputs)).values()) for p in plans)
+    assert worst <= 1e-2
+    # the origin is the reference with the least slack at which it meets every terminal row
+    o = prob.origin
+    rows = lay.A[lay.rows_term] @ o
+    finite = np.isfinite(prob.u[lay.rows_term])
+    assert finite.sum() >= 1 and o[lay.s_col] > 1e3
+    assert np.max(rows[finite] - prob.u[lay.rows_term][finite]) <= 1e-9 * o[lay.s_col]
+    # ... and with a slack smaller by 1 % it would not
+    o2 = o.copy()
+    o2[lay.s_col] *= 0.99
+    assert np.max((lay.A[lay.rows_term] @ o2)[finite] - prob.u[lay.rows_term][finite]) > 0.0
+
+
+def test_the_speed_bound_of_relative_degree_two_holds_on_the_plant_from_1_km():
+    """The tilt, not the input, drives the horizontal speed: once the next state is on
+    ``||v|| <= 17`` no input may keep the one after it there. The correction checks both
+    successors (and holds a saturated input on its bound while the others move), so the plant
+    keeps the bound on Clarabel's exact plans from x = 1 km (it exceeded it by 4e-5 with
+    one successor checked and the inputs clipped)."""
+    model = Quadcopter()
+    mpc = MPC(model, horizon=3.0, dt=0.1, Q=Q_QUAD, R=R_QUAD, solver="clarabel")
+    x0 = np.zeros(9)
+    x0[[0, 2]] = 1000.0, 5.0
+    X, U, plans = _closed_loop(mpc, x0, [0.0, 0.0, 0.0], 40)
+    excess = constraint_excess(model, X, U)
+    assert max(excess.values()) <= TOLERANCE, excess
+    assert not any(p.fallback for p in plans)
+    speed = np.linalg.norm(X[:, 3:6], axis=1)
+    assert speed.max() >= model.v_max - 1e-3  # the bound is active
