@@ -5,7 +5,7 @@ built-in scenario without winds or gusts (``nominal``, ``nominal-guarded``, ``fl
 ``pairs``, ``solo``) on every installed backend (or those given), and prints per run the
 largest excess of any state or input bound on the plant (``summary.json``'s
 ``constraint_excess_max``, in the bound's unit) and which bound it was, then the largest of all.
-Issue 15 asks for at most 1e-5 everywhere.
+The target is at most 1e-5 everywhere.
 """
 
 from __future__ import annotations

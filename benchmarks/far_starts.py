@@ -1,9 +1,9 @@
 """Bounds in the QP's own plans far from the origin: absolute coordinates against deviations.
 
-Issue 15, item 3: a solver's relative tolerance should mean the same 1 km from the origin as
-next to the target. Runs undisturbed closed loops on the nonlinear plant
-(:func:`sim.plant.plant_step`, RK4 in 10 substeps), each with the QP posed in absolute
-coordinates and in deviations from the step's reference (``MPCOptions.deviations``):
+A solver's relative tolerance should mean the same 1 km from the origin as next to the target.
+This runs undisturbed closed loops on the nonlinear plant (sim.plant.plant_step, RK4 in 10
+substeps), each with the QP posed in absolute coordinates and in deviations from the step's
+reference (MPCOptions.deviations):
 
 * ``z1000``: the quadcopter from rest at z = 1000 m to theta = 0 (|vz| <= 4 active);
 * ``x1000``: the quadcopter from rest at x = 1000 m, z = 5 m;
@@ -34,27 +34,48 @@ import numpy as np
 from ltv_mpc import Boat, Quadcopter
 from ltv_mpc.models.base import Model
 
-#: name: (vehicle class, initial state (padded with zeros), theta)
-CASES: dict[str, tuple[type[Model], list[float], list[float]]] = {
-    "z1000": (Quadcopter, [0.0, 0.0, 1000.0], [0.0, 0.0, 0.0]),
-    "x1000": (Quadcopter, [1000.0, 0.0, 5.0], [0.0, 0.0, 0.0]),
-    "near": (Quadcopter, [4.0, 2.0, 5.0], [0.0, 0.0, 0.0]),
-    "omega": (Boat, [4.0, -5.0, 1.0, 1.0, 0.5, 0.1], [-2.0, 2.0, 0.0]),
+#: The core loop's weights (``benchmarks.core_loop``): diagonals of Q and R.
+QUAD_WEIGHTS = ([30.0, 30, 6, 1, 1, 1, 1, 1, 1], [1.0, 1, 1, 1])
+BOAT_WEIGHTS = ([5.0, 5, 1, 1, 1, 1], [1.0, 1, 1])
+
+#: name: (vehicle class, diagonals of Q and R, initial state (padded with zeros), theta)
+CASES: dict[str, tuple[type[Model], tuple[list[float], list[float]], list[float], list[float]]] = {
+    "z1000": (Quadcopter, QUAD_WEIGHTS, [0.0, 0.0, 1000.0], [0.0, 0.0, 0.0]),
+    "x1000": (Quadcopter, QUAD_WEIGHTS, [1000.0, 0.0, 5.0], [0.0, 0.0, 0.0]),
+    "near": (Quadcopter, QUAD_WEIGHTS, [4.0, 2.0, 5.0], [0.0, 0.0, 0.0]),
+    "omega": (Boat, BOAT_WEIGHTS, [4.0, -5.0, 1.0, 1.0, 0.5, 0.1], [-2.0, 2.0, 0.0]),
 }
 
 BEGIN, END = "<!-- far-starts:begin -->", "<!-- far-starts:end -->"
 
 
 def run_case(case: str, backend: str, deviations: bool, steps: int) -> dict[str, Any]:
-    """One closed loop; its excesses, iterations and fallbacks."""
-    from benchmarks.core_loop import WEIGHTS
+    """One closed loop and its figures.
+
+    Parameters
+    ----------
+    case
+        A key of :data:`CASES`.
+    backend
+        The solver backend's name (``osqp``, ``clarabel``, ...).
+    deviations
+        ``MPCOptions.deviations``: the QP in deviations from the step's reference.
+    steps
+        Closed-loop steps (of 0.1 s).
+
+    Returns
+    -------
+    dict
+        ``plant_excess`` and ``plan_excess`` (the largest excess of any bound, in its unit, on
+        the plant and inside the plans' stages 1..N), ``iterations_sum``, ``iterations_max``
+        (the solver's, per step) and ``fallback_steps``, with the arguments.
+    """
     from ltv_mpc import MPC
     from sim.plant import plant_step
     from sim.runner import constraint_excess
 
-    vehicle, start, theta = CASES[case]
+    vehicle, (Q, R), start, theta = CASES[case]
     model = vehicle()
-    Q, R = WEIGHTS[model.kind]
     mpc = MPC(model, horizon=3.0, dt=0.1, Q=np.diag(Q), R=np.diag(R), solver=backend,
               options={"deviations": deviations})
     x = np.zeros(model.nx)
@@ -106,27 +127,43 @@ def render_into(json_path: Path, page: Path) -> None:
     head, sep, rest = text.partition(BEGIN)
     _, sep2, tail = rest.partition(END)
     if not sep or not sep2:
-        raise SystemExit(f"{page}: expected the markers {BEGIN} and {END}")
+        raise SystemExit(f"{page}: expected the markers {BEGIN} and {END}")  # one line, exit 1
     page.write_text(head + render(rows) + tail, encoding="utf-8")
+
+
+def _fail(message: str) -> int:
+    """One line on stderr; the command's exit status for bad input."""
+    print(f"python -m benchmarks.far_starts: {message}", file=sys.stderr)
+    return 2
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run the grid (or render a saved one) and print one line per run."""
+    from ltv_mpc import available_backends
+
     p = argparse.ArgumentParser(prog="python -m benchmarks.far_starts", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--backends", default="osqp,clarabel", help="comma-separated")
-    p.add_argument("--steps", type=int, default=40, help="closed-loop steps per run")
+    p.add_argument("--backends", default="osqp,clarabel",
+                   help="comma-separated (default: osqp,clarabel)")
+    p.add_argument("--steps", type=int, default=40, help="closed-loop steps per run (default 40)")
     p.add_argument("--json", type=Path, help="save the rows here")
     p.add_argument("--render", nargs=2, type=Path, metavar=("JSON", "PAGE"),
                    help="render a saved JSON into the page's marked block and stop")
     args = p.parse_args(argv)
     if args.render:
+        if not args.render[0].is_file():
+            return _fail(f"--render: got {str(args.render[0])!r}, expected a saved JSON file")
         render_into(*args.render)
         return 0
     if args.steps < 1:
-        p.error(f"--steps: got {args.steps}, expected an integer >= 1")
+        return _fail(f"--steps: got {args.steps}, expected an integer >= 1")
+    backends = args.backends.split(",")
+    unknown = [b for b in backends if b not in available_backends()]
+    if unknown:
+        return _fail(f"--backends: got {unknown[0]!r}, expected one of "
+                     f"{', '.join(available_backends())}")
     rows = []
-    for backend in args.backends.split(","):
+    for backend in backends:
         for case in CASES:
             for deviations in (False, True):
                 r = run_case(case, backend, deviations, args.steps)

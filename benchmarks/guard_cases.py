@@ -1,4 +1,4 @@
-"""The descent guard's cases of issue 15: touchdown after rendezvous, on the platform.
+"""The descent guard's hard cases: touchdown after rendezvous, on the platform.
 
 ``python -m benchmarks.guard_cases [--json FILE]`` runs:
 

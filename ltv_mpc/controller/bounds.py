@@ -1,18 +1,16 @@
 """State bounds on the plant: the check of the first planned step and its correction.
 
 The plant sees only the first input ``u_0`` of a plan. :class:`FirstStep` integrates the flow
-over two periods from the measured state under ``u_0, u_1`` (RK4 in :data:`CHECK_SUBSTEPS`
-substeps, the plant's own integration when undisturbed) and checks both successors against
-every state bound of the step (the boxes, the model's norm constraints exactly, a per-step
-bound of :meth:`ltv_mpc.MPC.solve`). If the solver's tolerance, the linearization or the QP's
-inner polygon left one outside, ``(u_0, u_1)`` move by least-norm Gauss-Newton steps within
-the input box (an input pushed through its bound is held on it while the others move) until
-the violated rows are back inside (on the QP's bounds, tightened or not), and ``u_0`` is
-applied: the next state meets the bounds whatever the solver's accuracy, and some input
-keeps the one after it inside too, which one successor would not ensure for a bound the
-input reaches only through another state (the speed, through the tilt). From a state that no
-input can bring back (after a gust) the steps go as far towards the bounds as the input box
-lets them.
+over one period from the measured state under ``u_0`` (RK4 in :data:`CHECK_SUBSTEPS` substeps,
+the plant's own integration when undisturbed) and checks the successor against every state
+bound of the step (the boxes, the model's norm constraints exactly, a per-step bound of
+:meth:`ltv_mpc.MPC.solve`). If the solver's tolerance, the linearization or the QP's inner
+polygon left it outside, ``u_0`` moves by least-norm Gauss-Newton steps, clipped to the input
+box (:meth:`FirstStep.bounded_step`: an input that a step would push through its bound is held
+on it while the others move on), until the violated rows are back inside (on the QP's bounds,
+tightened or not): the next state then meets the bounds whatever the solver's accuracy. From
+a state that no input can bring back within one step (after a gust) the steps go as far
+towards the bounds as the input box lets them.
 """
 
 from __future__ import annotations
@@ -39,15 +37,15 @@ CHECK_TOLERANCE = 1e-7
 #: differ by at most 3.5e-4 on the paper's vehicles, sampled over their whole state boxes.
 SCREEN_MARGIN = 1e-2
 
-#: Successors checked: the first two, so that a bound of relative degree 2 (the speed, which
-#: the input reaches through the tilt) cannot become out of reach of the next input.
-LOOKAHEAD = 2
-
 #: Gauss-Newton steps of the correction at most.
 MAX_CORRECTIONS = 6
 
 #: Relative step of the finite differences of the flow with respect to the input.
 _FD_STEP = 1e-7
+
+#: Added to each excess that a Gauss-Newton step removes (in the bound's unit), so that the
+#: step lands a rounding error inside the bound rather than on it.
+_OVERSHOOT = 1e-12
 
 
 @njit(cache=True)
@@ -122,7 +120,7 @@ class FirstStep:
         rows = 2 * self.index.size + len(norms)
         self._g = np.zeros(rows)
         self._G = np.zeros((rows, model.nx))
-        self.x1 = np.zeros(model.nx)  # scratch of the set-up's compile call
+        self.x1 = np.zeros(model.nx)
         self._u_lower, self._u_upper = model.u_lower, model.u_upper
         self.corrections = 0
         # compile (or load) now, not in the first step
@@ -150,104 +148,87 @@ class FirstStep:
                                     self._norm_size, self.norm_bound, CHECK_TOLERANCE, self._g,
                                     self._G))
 
-    def correct(self, x0: FloatArray, inputs: FloatArray, predicted: FloatArray,
+    def correct(self, x0: FloatArray, u0: FloatArray, predicted: FloatArray,
                 box: tuple[FloatArray, FloatArray],
                 aim: tuple[FloatArray, FloatArray]) -> FloatArray | None:
-        """The corrected first input, shape (nu,), or ``None`` if ``u_0`` needs none.
+        """The corrected first input, shape (nu,), or ``None`` if ``u0`` needs none.
 
-        ``inputs`` are the plan's first inputs ``u_0, u_1`` (shape (2, nu), or (1, nu) for a
-        horizon of one step) and ``predicted`` the model's successors under them (the plan's
-        nominal ``x_1, x_2``, same number of rows); ``box`` are the true bounds of the
-        components :attr:`index` (shape (nb,) each), ``aim`` the tightened ones the
-        correction steers to.
-
-        Both successors are checked: a bound whose component the input reaches only through
-        another state (the speed through the tilt: relative degree 2) may be out of reach of
-        every ``u_1`` once ``x_1`` is close to it. The Gauss-Newton steps move ``(u_0, u_1)``
-        together, so that after ``u_0`` some input still keeps the next successor inside.
+        ``predicted`` is the model's successor of ``x0`` under ``u0`` (the plan's nominal
+        ``x_1``); ``box`` are the true bounds of the components :attr:`index` (shape (nb,)
+        each), ``aim`` the tightened ones the correction steers to.
         """
-        depth = min(len(inputs), len(predicted), LOOKAHEAD)
-        lower, upper, norms, g, G = box[0], box[1], self.norm_bound, self._g, self._G
-        if not violations_into(predicted[0], self.index, lower, upper, self._norm_index,
-                               self._norm_size, norms, -SCREEN_MARGIN, g, G) and (
-                depth < 2 or not violations_into(predicted[1], self.index, lower, upper,
-                                                 self._norm_index, self._norm_size, norms,
-                                                 -SCREEN_MARGIN, g, G)):
-            return None  # the prediction is well inside every bound
-        U = np.array(inputs[:depth], dtype=float)
-        X = self._rollout(x0, U)
-        if not any(self.outside(X[k], box) for k in range(depth)):
+        x1, g, G = self.x1, self._g, self._G
+        if not violations_into(predicted, self.index, box[0], box[1], self._norm_index,
+                               self._norm_size, self.norm_bound, -SCREEN_MARGIN, g, G):
+            return None  # well inside every bound
+        u = np.ascontiguousarray(u0, dtype=float)
+        self.successor(x0, u, x1)
+        if not violations_into(x1, self.index, box[0], box[1], self._norm_index,
+                               self._norm_size, self.norm_bound, CHECK_TOLERANCE, g, G):
             return None
+        u = u.copy()
         for _ in range(MAX_CORRECTIONS):
-            g, J = self._violations(x0, U, X, aim)
-            if g.size == 0:
+            count = violations_into(x1, self.index, aim[0], aim[1], self._norm_index,
+                                    self._norm_size, self.norm_aim, 0.0, g, G)
+            if count == 0:
                 break
-            moved = self._bounded_step(U, J, g)
-            if np.array_equal(moved, U):
+            J = G[:count] @ self._jacobian(x0, u, x1)
+            moved = bounded_step(u, J, g[:count] + _OVERSHOOT, self._u_lower, self._u_upper)
+            if np.array_equal(moved, u):
                 break  # the input box stops it: as far as the inputs allow
-            U = moved
-            X = self._rollout(x0, U)
+            u = moved
+            self.successor(x0, u, x1)
         self.corrections += 1
-        return U[0].copy()
+        return u
 
-    def _bounded_step(self, U: FloatArray, J: FloatArray, g: FloatArray) -> FloatArray:
-        """``U`` moved by the least-norm solution of ``J step = -g`` within the input box: an
-        input the step would push through its bound is held on it and the others solve again,
-        so that one saturated input does not stop the rest."""
-        lower = np.broadcast_to(self._u_lower, U.shape).ravel()
-        upper = np.broadcast_to(self._u_upper, U.shape).ravel()
-        u = U.ravel()
-        target = u.copy()
-        free = np.ones(u.size, dtype=bool)
-        for _ in range(u.size):
-            held = ~free  # the held inputs' moves are part of what the free ones solve for
-            r = g + 1e-12 + J[:, held] @ (target[held] - u[held])
-            target[free] = u[free] + np.linalg.lstsq(J[:, free], -r, rcond=None)[0]
-            out = free & ((target < lower) | (target > upper))
-            target = np.clip(target, lower, upper)
-            free &= ~out
-            if not out.any() or not free.any():
-                break
-        return target.reshape(U.shape)
+    def _jacobian(self, x0: FloatArray, u: FloatArray, x1: FloatArray) -> FloatArray:
+        """Forward differences of the flow with respect to the input, shape (nx, nu)."""
+        nu = u.size
+        J = np.empty((x1.size, nu))
+        out = np.empty(x1.size)
+        for j in range(nu):
+            du = _FD_STEP * max(1.0, abs(u[j]))
+            v = u.copy()
+            v[j] += du
+            J[:, j] = (self.successor(x0, v, out) - x1) / du
+        return J
 
-    def _rollout(self, x0: FloatArray, U: FloatArray) -> FloatArray:
-        """The successors under the rows of ``U``, shape (len(U), nx)."""
-        X = np.empty((U.shape[0], x0.size))
-        x = x0
-        for k in range(U.shape[0]):
-            x = self.successor(x, np.ascontiguousarray(U[k]), X[k])
-        return X
 
-    def _violations(self, x0: FloatArray, U: FloatArray, X: FloatArray,
-                    aim: tuple[FloatArray, FloatArray]) -> tuple[FloatArray, FloatArray]:
-        """The excesses of the successors over the tightened bounds, shape (r,), and their
-        Jacobian with respect to the stacked inputs, shape (r, U.size)."""
-        rows, jacobians = [], []
-        D: FloatArray | None = None
-        for k in range(U.shape[0]):
-            count = violations_into(X[k], self.index, aim[0], aim[1], self._norm_index,
-                                    self._norm_size, self.norm_aim, 0.0, self._g, self._G)
-            if count:
-                D = self._sensitivities(x0, U, X) if D is None else D
-                rows.append(self._g[:count].copy())
-                jacobians.append(self._G[:count] @ D[k])
-        if not rows:
-            return np.zeros(0), np.zeros((0, U.size))
-        return np.concatenate(rows), np.concatenate(jacobians)
+def bounded_step(u: FloatArray, J: FloatArray, g: FloatArray, lower: FloatArray,
+                 upper: FloatArray) -> FloatArray:
+    """``u`` moved towards ``J (u' - u) = -g`` within the box ``lower <= u' <= upper``.
 
-    def _sensitivities(self, x0: FloatArray, U: FloatArray, X: FloatArray) -> FloatArray:
-        """``d x_{k+1} / d (u_0, .., u_{depth-1})`` by forward differences of the flow, shape
-        (depth, nx, depth nu)."""
-        depth, nu = U.shape
-        D = np.zeros((depth, x0.size, U.size))
-        out = np.empty(x0.size)
-        for j in range(U.size):
-            k0, i = divmod(j, nu)
-            V = U.copy()
-            du = _FD_STEP * max(1.0, abs(V[k0, i]))
-            V[k0, i] += du
-            x = x0 if k0 == 0 else X[k0 - 1]
-            for k in range(k0, depth):
-                x = self.successor(x, np.ascontiguousarray(V[k]), out).copy()
-                D[k, :, j] = (x - X[k]) / du
-        return D
+    A greedy active-set step, not an exact bounded least-squares solve: the least-norm step of
+    the free inputs is taken; every input it pushes through a bound is held on that bound, and
+    the others solve again for what is left, until none crosses (at most ``u.size`` rounds; a
+    held input is never released). With one input saturated, clipping the least-norm step
+    would leave the rest where the saturated one was meant to take them.
+
+    Parameters
+    ----------
+    u
+        Inputs, shape (nu,).
+    J
+        Jacobian of the excesses with respect to the inputs, shape (r, nu).
+    g
+        The excesses to remove, shape (r,), in each bound's unit.
+    lower, upper
+        The input box, shape (nu,) each (infinite sides allowed).
+
+    Returns
+    -------
+    ndarray
+        The moved inputs, shape (nu,), inside the box.
+    """
+    target = np.clip(u, lower, upper).astype(float)
+    free = np.ones(u.size, dtype=bool)
+    for _ in range(u.size):
+        held = ~free
+        rest = g + J[:, held] @ (target[held] - u[held])  # what the free inputs still owe
+        target[free] = u[free] + np.linalg.lstsq(J[:, free], -rest, rcond=None)[0]
+        out = free & ((target < lower) | (target > upper))
+        target = np.clip(target, lower, upper)
+        free &= ~out
+        if not out.any() or not free.any():
+            break
+    return target

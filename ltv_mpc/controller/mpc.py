@@ -687,7 +687,7 @@ class MPC:
         """The plan with its first input corrected so that the plant's next state meets the
         step's state bounds (:class:`~ltv_mpc.controller.bounds.FirstStep`), the nominal
         rollout recomputed; the plan itself when it needs no correction."""
-        u0 = self._first_step.correct(x0, arrays.inputs[:2], arrays.nominal_states[1:3],
+        u0 = self._first_step.correct(x0, arrays.inputs[0], arrays.nominal_states[1],
                                       self._step_box, self._step_aim)
         if u0 is None:
             return arrays

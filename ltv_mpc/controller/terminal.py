@@ -115,10 +115,23 @@ class Terminal(ABC):
         self.shift_slack(writer, step.x_bar, alpha)
 
     def reference_slack(self, d: FloatArray, alpha: float) -> float:
-        """The least slack with which a terminal state at ``d = x_N - x_bar`` meets the rows.
+        """A slack with which a terminal state at ``d = x_N - x_bar`` meets the terminal rows.
 
-        For the ellipsoid (its cone, or any set of its tangent cuts ``g^T d <= ||d||_P``) it
-        is ``max(||d||_P - alpha, 0)``; 0 without a slack.
+        For the ellipsoid it is ``max(||d||_P - alpha, 0)``: the least that meets its cone,
+        and, as every tangent cut has ``g^T d <= ||d||_P``, one that meets every cut, those a
+        re-solve adds included (the least for the cuts of the moment could be smaller).
+
+        Parameters
+        ----------
+        d
+            The terminal state's offset from the set's centre, shape (nx,).
+        alpha
+            The set's radius (P-norm).
+
+        Returns
+        -------
+        float
+            The slack, >= 0; 0 when the constraint has no slack.
         """
         if not self.has_slack:
             return 0.0
@@ -130,6 +143,15 @@ class Terminal(ABC):
         The origin (:attr:`QPProblem.origin`, the writer's reference ``z``) then meets the
         terminal rows, and no row value grows with the distance to the set: far from it the
         slack is of the order of that distance, and a solver's relative tolerance with it.
+
+        Parameters
+        ----------
+        writer
+            The step's writer; its ``z`` (the origin when ``problem.shifted``) gets the slack.
+        x_bar
+            The terminal set's centre, shape (nx,).
+        alpha
+            The set's radius (P-norm).
         """
         problem, layout = self._problem(), self._layout()
         if problem.shifted:
@@ -227,7 +249,8 @@ class InnerPolytope(_Exact):
         problem.u[layout.rows_term] = self.polytope.h * alpha + self.polytope.H @ x_bar
 
     def reference_slack(self, d: FloatArray, alpha: float) -> float:
-        """``max(max_i (H d - alpha h)_i, 0)`` (0 without a slack)."""
+        """``max(max_i (H d - alpha h)_i, 0)``: the least slack meeting every facet row (0
+        without a slack); the parameters as in :meth:`Terminal.reference_slack`."""
         if not self.has_slack:
             return 0.0
         return max(float(np.max(self.polytope.H @ d - alpha * self.polytope.h)), 0.0)
@@ -253,8 +276,8 @@ class ExactCone(_Exact):
 
     def shift_slack(self, writer: StepWriter, x_bar: FloatArray, alpha: float) -> None:
         """The slack stays measured from 0: the cone is for interior-point backends, whose
-        tolerances are relative to the data's norms, not to the row values, and a reference
-        on the cone's boundary made Clarabel fail a step (``numerical_error``, 1 km up)."""
+        tolerances are relative to the data's norms, not to the row values, and an origin on
+        the cone's boundary can make them fail (docs/tuning.md, "Hard bounds")."""
 
     def set_up(self, x_bar: FloatArray, alpha: float) -> None:
         """The cone, with ``L`` the Cholesky factor of ``P``."""

@@ -6,9 +6,8 @@ cross (:func:`pairs_scenario`), runs it for a fixed number of steps (``--duratio
 enough that no lander touches down, so every agent works at every step), and records per
 fleet size the median over repeats of:
 
-* ``wall_s``: the closed loop's wall time (:func:`sim.runner.run_scenario`, controllers set up
-  before the clock starts is not possible from outside, so it includes the set-up, reported
-  apart as ``setup_s`` from the phase callback);
+* ``wall_s``: the run's wall time (``sim.runner.run_scenario``), the controllers' set-up
+  included; the set-up alone is ``setup_s`` (from the phase callback);
 * ``loop_s``: the sampling steps only;
 * ``agent_step_ms``: the median over agents of each agent's median step (Algorithm 1's work
   of one agent at one step); the pairs are the same problem turned, but the iterations of a
@@ -99,6 +98,24 @@ def _one(s: Scenario, evict_mb: float = 0.0) -> dict[str, Any]:
             "touchdowns": sum(r["touchdown_time"] is not None for r in summary["landers"])}
 
 
+def cpu_caches() -> dict[str, str]:
+    """The data caches of CPU 0 as Linux reports them (``L1``, ``L2``, ``L3``: size and the CPUs
+    sharing it, e.g. ``"1024K, CPUs 0"``); empty where ``/sys`` does not say."""
+    out: dict[str, str] = {}
+    for index in sorted(Path("/sys/devices/system/cpu/cpu0/cache").glob("index*")):
+        try:
+            kind = (index / "type").read_text().strip()
+            if kind == "Instruction":
+                continue
+            level = (index / "level").read_text().strip()
+            size = (index / "size").read_text().strip()
+            shared = (index / "shared_cpu_list").read_text().strip()
+        except OSError:
+            continue
+        out[f"L{level}"] = f"{size}, CPUs {shared}"
+    return out
+
+
 def fleet_record(pairs: Sequence[int], *, repeats: int = 3, duration: float = 3.0,
                  solver: str = "osqp", evict_mb: Sequence[float] = ()) -> dict[str, Any]:
     """The scaling record: one row per fleet size, medians over interleaved repeats.
@@ -109,6 +126,7 @@ def fleet_record(pairs: Sequence[int], *, repeats: int = 3, duration: float = 3.
     """
     from sim.bench.threads import pinned_threads
 
+    pairs = sorted(set(pairs))  # the smallest first: the ratios are to it
     with pinned_threads(1) as pinned:
         scenarios = {n: pairs_scenario(n, duration=duration, solver=solver) for n in pairs}
         _one(pairs_scenario(1, duration=0.2, solver=solver))  # compile / load the kernels
@@ -141,7 +159,7 @@ def fleet_record(pairs: Sequence[int], *, repeats: int = 3, duration: float = 3.
     load = os.getloadavg() if hasattr(os, "getloadavg") else None
     return {"solver": solver, "duration_s": duration, "repeats": repeats, "rows": rows,
             "evicted": evicted_rows, "load_average": list(load) if load else None,
-            "threads": pinned}
+            "threads": pinned, "caches": cpu_caches()}
 
 
 def _phases(row: dict[str, Any]) -> str:
@@ -167,9 +185,12 @@ def render(doc: dict[str, Any]) -> str:
                      f"{r['agent_step_ms']:.3f} | {r['first_pair_step_ms']:.3f} | "
                      f"{r['first_pair_ratio']:.2f}x | {_phases(r)} | {r['step_ms']:.2f} |")
     if doc.get("evicted"):
+        caches = "; ".join(f"{k} {v}" for k, v in (doc.get("caches") or {}).items())
         lines += ["", "The smallest fleet again, with a buffer written after every step "
                       "(its agents' data then leaves the cache, as other agents' steps make "
-                      "it do in a larger fleet; `--evict-mb`), in the same repeats:", "",
+                      "it do in a larger fleet; `--evict-mb`), in the same repeats"
+                  + (f". The machine's data caches (CPU 0): {caches}." if caches else ":"),
+                  "",
                   "| agents | buffer written per step (MiB) | first pair's step ms | "
                   "first pair / smallest | its assemble / in-solver ms |", "|---|---|---|---|---|"]
         for r in doc["evicted"]:
@@ -187,6 +208,8 @@ def render_into(json_path: Path, page: Path) -> None:
     record saved at ``json_path``."""
     doc = json.loads(json_path.read_text(encoding="utf-8"))
     text = page.read_text(encoding="utf-8")
+    if BEGIN not in text or END not in text.split(BEGIN, 1)[1]:
+        raise SystemExit(f"{page}: expected the markers {BEGIN} and {END}")
     head, rest = text.split(BEGIN, 1)
     _, tail = rest.split(END, 1)
     page.write_text(f"{head}{BEGIN}\n{render(doc)}{END}{tail}", encoding="utf-8")
@@ -194,14 +217,15 @@ def render_into(json_path: Path, page: Path) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Command line: measure, print the table, optionally save the JSON and render a page."""
-    parser = argparse.ArgumentParser(prog="python -m sim.bench.fleet", description=__doc__)
+    parser = argparse.ArgumentParser(prog="python -m sim.bench.fleet", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--pairs", type=int, nargs="+", default=[1, 2, 4, 8],
                         help="fleet sizes in pairs (agents = 2 x pairs; default 1 2 4 8)")
     parser.add_argument("--repeats", type=int, default=3, help="interleaved repeats (3)")
     parser.add_argument("--duration", type=float, default=3.0,
                         help="simulated seconds per run (default 3: no touchdown)")
     parser.add_argument("--solver", default="osqp", help="backend (default osqp)")
-    parser.add_argument("--evict-mb", type=float, nargs="*", default=[], metavar="MIB",
+    parser.add_argument("--evict-mb", type=float, nargs="+", default=[], metavar="MIB",
                         help="also run the smallest fleet with a buffer of each size written "
                              "after every step (the cache experiment)")
     parser.add_argument("--json", type=Path, help="save the record here")
@@ -211,11 +235,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.render is not None:
         render_into(*args.render)
         return 0
-    if (any(n < 1 for n in args.pairs) or args.repeats < 1 or not args.duration > 0
-            or any(not mb > 0 for mb in args.evict_mb)):
-        print("sim.bench.fleet: --pairs, --repeats >= 1, --duration > 0 and --evict-mb > 0",
-              file=sys.stderr)
-        return 2
+    checks = [("--pairs", n, n >= 1, "an integer >= 1") for n in args.pairs]
+    checks += [("--repeats", args.repeats, args.repeats >= 1, "an integer >= 1"),
+               ("--duration", args.duration, args.duration > 0, "a positive number of seconds")]
+    checks += [("--evict-mb", mb, mb > 0, "a positive size in MiB") for mb in args.evict_mb]
+    for flag, value, ok, expected in checks:
+        if not ok:
+            print(f"sim.bench.fleet: {flag}: got {value:g}, expected {expected}", file=sys.stderr)
+            return 2
     doc = fleet_record(args.pairs, repeats=args.repeats, duration=args.duration,
                        solver=args.solver, evict_mb=args.evict_mb)
     if args.json is not None:

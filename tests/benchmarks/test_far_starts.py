@@ -19,3 +19,14 @@ def test_each_row_holds_the_absolute_run_then_the_deviations_run():
     z1000, near = lines
     assert "| 0 / 1.2 / 5 (3) | 0 / 0.001 / 10 (3), 1 fallback step |" in z1000
     assert "| 0 / 0.5 / 5 (3) | 0 / 0.002 / 10 (3), 1 fallback step |" in near
+
+
+def test_a_run_reports_the_plant_and_plan_excess_of_its_steps():
+    """Three steps of the boat on |omega| <= 0.5: the plant keeps the bound; the record names
+    the case, counts every step's iterations and no fallback."""
+    from benchmarks.far_starts import run_case
+
+    row = run_case("omega", "osqp", False, 3)
+    assert row["case"] == "omega" and row["steps"] == 3
+    assert row["plant_excess"] <= 1e-5 and row["fallback_steps"] == 0
+    assert row["iterations_sum"] >= row["iterations_max"] >= 1

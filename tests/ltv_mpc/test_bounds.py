@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from ltv_mpc import MPC, Boat, Quadcopter
+from ltv_mpc.controller.bounds import bounded_step
 from sim.plant import plant_step
 from sim.runner import constraint_excess
 from tests.conftest import Q_BOAT, Q_QUAD, R_BOAT, R_QUAD, fast_ingredients
@@ -243,12 +244,11 @@ def test_in_deviations_osqp_plans_1_km_up_keep_the_bound_to_its_tolerance():
     assert np.max((lay.A[lay.rows_term] @ o2)[finite] - prob.u[lay.rows_term][finite]) > 0.0
 
 
-def test_the_speed_bound_of_relative_degree_two_holds_on_the_plant_from_1_km():
-    """The tilt, not the input, drives the horizontal speed: once the next state is on
-    ``||v|| <= 17`` no input may keep the one after it there. The correction checks both
-    successors (and holds a saturated input on its bound while the others move), so the plant
-    keeps the bound on Clarabel's exact plans from x = 1 km (it exceeded it by 4e-5 with
-    one successor checked and the inputs clipped)."""
+def test_the_speed_bound_holds_on_the_plant_from_1_km_with_an_input_saturated():
+    """From x = 1 km Clarabel's exact plans put the plant on ``||v|| <= 17`` with the thrust
+    and a tilt at their bounds. The correction used to clip its least-norm step to the input
+    box, so the saturated input stopped it 4e-5 over the bound; holding that input on its
+    bound while the others move brings the next state back inside."""
     model = Quadcopter()
     mpc = MPC(model, horizon=3.0, dt=0.1, Q=Q_QUAD, R=R_QUAD, solver="clarabel")
     x0 = np.zeros(9)
@@ -259,3 +259,18 @@ def test_the_speed_bound_of_relative_degree_two_holds_on_the_plant_from_1_km():
     assert not any(p.fallback for p in plans)
     speed = np.linalg.norm(X[:, 3:6], axis=1)
     assert speed.max() >= model.v_max - 1e-3  # the bound is active
+
+
+def test_a_bounded_step_holds_a_saturated_input_and_moves_the_others():
+    """``J du = -g`` with u_0 on its bound: clipping the least-norm step leaves half of the
+    excess; holding u_0 and solving with u_1 removes all of it, inside the box."""
+    u = np.array([1.0, 0.0])
+    lower, upper = np.array([-1.0, -1.0]), np.array([1.0, 1.0])
+    J, g = np.array([[1.0, 1.0]]), np.array([-0.6])  # wants u_0 + u_1 to grow by 0.6
+    clipped = np.clip(u + np.linalg.lstsq(J, -g, rcond=None)[0], lower, upper)
+    assert (J @ (clipped - u) + g)[0] == pytest.approx(-0.3)  # half the excess remains
+    moved = bounded_step(u, J, g, lower, upper)
+    np.testing.assert_allclose(moved, [1.0, 0.6])
+    np.testing.assert_allclose(J @ (moved - u), -g)
+    # no input can move: the box stops it where it is
+    np.testing.assert_allclose(bounded_step(np.array([1.0, 1.0]), J, g, lower, upper), [1, 1])
