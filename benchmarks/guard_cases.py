@@ -20,6 +20,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from sim.bench.blocks import writable
+
 
 def cases() -> dict[str, Any]:
     """The three scenarios, by name."""
@@ -43,6 +45,10 @@ def main(argv: list[str] | None = None) -> int:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--json", type=Path, help="save the rows here")
     args = p.parse_args(argv)
+    problem = None if args.json is None else writable(args.json)
+    if problem is not None:
+        print(f"python -m benchmarks.guard_cases: --json: {problem}", file=sys.stderr)
+        return 2
     rows = []
     for name, scenario in cases().items():
         s = run_scenario(scenario).summary

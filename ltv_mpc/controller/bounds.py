@@ -5,9 +5,9 @@ over one period from the measured state under ``u_0`` (RK4 in :data:`CHECK_SUBST
 the plant's own integration when undisturbed) and checks the successor against every state
 bound of the step (the boxes, the model's norm constraints exactly, a per-step bound of
 :meth:`ltv_mpc.MPC.solve`). If the solver's tolerance, the linearization or the QP's inner
-polygon left it outside, ``u_0`` moves by least-norm Gauss-Newton steps, clipped to the input
-box (:meth:`FirstStep.bounded_step`: an input that a step would push through its bound is held
-on it while the others move on), until the violated rows are back inside (on the QP's bounds,
+polygon left it outside, ``u_0`` moves by least-norm Gauss-Newton steps within the input box
+(:func:`bounded_step`: an input that a step would push through its bound is held on it while
+the others move on), until the violated rows are back inside (on the QP's bounds,
 tightened or not): the next state then meets the bounds whatever the solver's accuracy. From
 a state that no input can bring back within one step (after a gust) the steps go as far
 towards the bounds as the input box lets them.
@@ -202,7 +202,10 @@ def bounded_step(u: FloatArray, J: FloatArray, g: FloatArray, lower: FloatArray,
     the free inputs is taken; every input it pushes through a bound is held on that bound, and
     the others solve again for what is left, until none crosses (at most ``u.size`` rounds; a
     held input is never released). With one input saturated, clipping the least-norm step
-    would leave the rest where the saturated one was meant to take them.
+    would leave the rest where the saturated one was meant to take them. With several rows
+    the greedy step solves them as equalities and may over-satisfy one at another's cost, so
+    the clipped least-norm step is kept instead where its largest remaining excess (of the
+    linear model ``g + J (u' - u)``) is smaller: the result is never worse than clipping.
 
     Parameters
     ----------
@@ -220,15 +223,23 @@ def bounded_step(u: FloatArray, J: FloatArray, g: FloatArray, lower: FloatArray,
     ndarray
         The moved inputs, shape (nu,), inside the box.
     """
-    target = np.clip(u, lower, upper).astype(float)
-    free = np.ones(u.size, dtype=bool)
+    step = np.linalg.lstsq(J, -g, rcond=None)[0]
+    clipped = np.clip(u + step, lower, upper)
+    target = clipped.copy()
+    free = clipped == u + step  # the inputs the least-norm step leaves inside the box
     for _ in range(u.size):
+        if free.all() or not free.any():
+            break
         held = ~free
         rest = g + J[:, held] @ (target[held] - u[held])  # what the free inputs still owe
         target[free] = u[free] + np.linalg.lstsq(J[:, free], -rest, rcond=None)[0]
         out = free & ((target < lower) | (target > upper))
         target = np.clip(target, lower, upper)
         free &= ~out
-        if not out.any() or not free.any():
+        if not out.any():
             break
-    return target
+
+    def worst(v: FloatArray) -> float:
+        return float(np.max(g + J @ (v - u), initial=-np.inf))
+
+    return clipped if worst(clipped) < worst(target) else target

@@ -99,12 +99,13 @@ class MPCOptions:
     deviations
         Whether the backends solve the QP in deviations from the step's reference
         (``QPProblem.origin``) rather than in absolute coordinates, the terminal slack
-        measured from the least one the reference needs (cuts and polytope; the cone's stays
-        absolute). A solver's relative tolerances then mean the same far from the origin of
-        the state space as near it (OSQP's plans 1 km away keep the bounds as closely as next
-        to the target), and they are tighter than in absolute coordinates: OSQP needs several
-        times more iterations near the target and many times more far from it (docs/tuning.md,
-        "Hard bounds"). The bounds hold on the plant either way.
+        measured from one that the reference meets (cuts and polytope; the cone's stays
+        absolute). No row value then grows with the distance from the origin of the state
+        space, so a solver's relative tolerance means the same 1 km away as near the target,
+        and OSQP's plans far away keep the bounds to about its tolerance instead of a
+        fraction of the distance. The tolerance is then tighter, too: OSQP needs more
+        iterations everywhere, many more on some far problems (docs/tuning.md, "Hard
+        bounds"). The bounds hold on the plant either way.
     time_budget_ms
         Hard budget of one real-time step, in milliseconds, from the call of
         :meth:`MPC.solve` to the end of its last QP solve (``None``: no budget). Every solve of

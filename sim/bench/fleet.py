@@ -19,7 +19,7 @@ fleet size the median over repeats of:
 Sizes are interleaved within each repeat, BLAS and OpenMP are pinned to one thread, and the
 JSON carries the load average, so that ratios are read side by side.
 
-``--evict-mb 2 4 8`` adds the cache experiment: the smallest fleet again, with a buffer of
+``--evict-mb 2 8 32`` adds the cache experiment: the smallest fleet again, with a buffer of
 each size written after every step, in the same repeats. If the first pair's step grows
 with the buffer as it does with the fleet, the growth is its data leaving the cache.
 """
@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from ltv_mpc.models import Boat, Quadcopter
+from sim.bench.blocks import render_block, writable
 from sim.landing import LandingConfig
 from sim.scenario import AgentSpec, Scenario
 
@@ -171,6 +172,8 @@ def _phases(row: dict[str, Any]) -> str:
 
 def render(doc: dict[str, Any]) -> str:
     """The Markdown table of a record (``docs/fleets.md`` embeds it)."""
+    if not isinstance(doc, dict) or not doc.get("rows"):
+        raise ValueError("expected a fleet-scaling record with rows")
     lines = [f"Fleets of `pairs`-like scenarios, {doc['duration_s']:g} s of closed loop each "
              f"({doc['solver']}), medians of {doc['repeats']} interleaved repeats; load average "
              f"at the end {', '.join(f'{v:.2f}' for v in doc['load_average'] or [])}.",
@@ -203,18 +206,6 @@ def render(doc: dict[str, Any]) -> str:
 BEGIN, END = "<!-- fleet-scaling:begin -->", "<!-- fleet-scaling:end -->"
 
 
-def render_into(json_path: Path, page: Path) -> None:
-    """Replace the block between :data:`BEGIN` and :data:`END` of ``page`` by the table of the
-    record saved at ``json_path``."""
-    doc = json.loads(json_path.read_text(encoding="utf-8"))
-    text = page.read_text(encoding="utf-8")
-    if BEGIN not in text or END not in text.split(BEGIN, 1)[1]:
-        raise SystemExit(f"{page}: expected the markers {BEGIN} and {END}")
-    head, rest = text.split(BEGIN, 1)
-    _, tail = rest.split(END, 1)
-    page.write_text(f"{head}{BEGIN}\n{render(doc)}{END}{tail}", encoding="utf-8")
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """Command line: measure, print the table, optionally save the JSON and render a page."""
     parser = argparse.ArgumentParser(prog="python -m sim.bench.fleet", description=__doc__,
@@ -233,7 +224,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="only render the saved record JSON into PAGE's fleet-scaling block")
     args = parser.parse_args(argv)
     if args.render is not None:
-        render_into(*args.render)
+        problem = render_block(args.render[0], args.render[1], BEGIN, END, render)
+        if problem is not None:
+            print(f"sim.bench.fleet: --render: {problem}", file=sys.stderr)
+            return 2
         return 0
     checks = [("--pairs", n, n >= 1, "an integer >= 1") for n in args.pairs]
     checks += [("--repeats", args.repeats, args.repeats >= 1, "an integer >= 1"),
@@ -243,10 +237,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not ok:
             print(f"sim.bench.fleet: {flag}: got {value:g}, expected {expected}", file=sys.stderr)
             return 2
+    from ltv_mpc import available_backends
+
+    if args.solver not in available_backends():
+        print(f"sim.bench.fleet: --solver: got {args.solver!r}, expected one of "
+              f"{', '.join(available_backends())}", file=sys.stderr)
+        return 2
+    problem = None if args.json is None else writable(args.json)
+    if problem is not None:
+        print(f"sim.bench.fleet: --json: {problem}", file=sys.stderr)
+        return 2
     doc = fleet_record(args.pairs, repeats=args.repeats, duration=args.duration,
                        solver=args.solver, evict_mb=args.evict_mb)
     if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
     print(render(doc), end="")
     return 0

@@ -17,8 +17,16 @@ def test_each_row_holds_the_absolute_run_then_the_deviations_run():
     lines = [ln for ln in render(rows).splitlines() if ln.startswith("| ") and "osqp" in ln]
     assert [ln.split(" ")[1] for ln in lines] == [c for c in CASES if c in ("z1000", "near")]
     z1000, near = lines
-    assert "| 0 / 1.2 / 5 (3) | 0 / 0.001 / 10 (3), 1 fallback step |" in z1000
-    assert "| 0 / 0.5 / 5 (3) | 0 / 0.002 / 10 (3), 1 fallback step |" in near
+    assert "| 0 / 1.2 / 5 (3) | 0 / 0.001 / 10 (3); fallbacks: 1 |" in z1000
+    assert "| 0 / 0.5 / 5 (3) | 0 / 0.002 / 10 (3); fallbacks: 1 |" in near
+
+
+def test_a_cell_names_the_bounds_the_plans_exceed_most_and_the_unsolved_steps():
+    row = {**_row("x1000", False, 2.2), "not_solved_steps": 7,
+           "plan_excess_by_bound": {"vz": 0.49, "phi": 1.25, "speed": 2.2}}
+    other = _row("x1000", True, 0.03)
+    line = next(ln for ln in render([row, other]).splitlines() if ln.startswith("| x1000"))
+    assert "| 0 / 2.2 (speed 2.2, phi 1.2) / 5 (3); not solved: 7 |" in line
 
 
 def test_a_run_reports_the_plant_and_plan_excess_of_its_steps():

@@ -262,15 +262,75 @@ def test_the_speed_bound_holds_on_the_plant_from_1_km_with_an_input_saturated():
 
 
 def test_a_bounded_step_holds_a_saturated_input_and_moves_the_others():
-    """``J du = -g`` with u_0 on its bound: clipping the least-norm step leaves half of the
-    excess; holding u_0 and solving with u_1 removes all of it, inside the box."""
-    u = np.array([1.0, 0.0])
+    """An excess ``g`` to remove with ``J du <= -g``: the least-norm step pushes u_0 through its
+    bound, and clipping it leaves half of the excess; holding u_0 on its bound and solving
+    again with u_1 removes all of it, inside the box."""
     lower, upper = np.array([-1.0, -1.0]), np.array([1.0, 1.0])
-    J, g = np.array([[1.0, 1.0]]), np.array([-0.6])  # wants u_0 + u_1 to grow by 0.6
+    J, g = np.array([[-1.0, -1.0]]), np.array([0.6])  # u_0 + u_1 must grow by 0.6
+
+    def excess(v, u):
+        return float(np.max(g + J @ (v - u)))
+
+    u = np.array([1.0, 0.0])  # u_0 already on its bound
     clipped = np.clip(u + np.linalg.lstsq(J, -g, rcond=None)[0], lower, upper)
-    assert (J @ (clipped - u) + g)[0] == pytest.approx(-0.3)  # half the excess remains
+    assert excess(clipped, u) == pytest.approx(0.3)  # half the excess remains
     moved = bounded_step(u, J, g, lower, upper)
     np.testing.assert_allclose(moved, [1.0, 0.6])
-    np.testing.assert_allclose(J @ (moved - u), -g)
+    assert excess(moved, u) == pytest.approx(0.0, abs=1e-12)
+    # u_0 moves 0.2 before it reaches its bound: u_1 takes only the 0.4 left
+    u = np.array([0.8, 0.0])
+    np.testing.assert_allclose(bounded_step(u, J, g, lower, upper), [1.0, 0.4])
     # no input can move: the box stops it where it is
-    np.testing.assert_allclose(bounded_step(np.array([1.0, 1.0]), J, g, lower, upper), [1, 1])
+    u = np.array([1.0, 1.0])
+    np.testing.assert_allclose(bounded_step(u, J, g, lower, upper), [1.0, 1.0])
+
+
+def test_a_bounded_step_is_never_worse_than_clipping():
+    """With several rows the greedy step may over-satisfy one row at another's cost; the
+    clipped least-norm step is kept where it leaves less excess (here it removes all of it)."""
+    lower, upper = np.array([-1.0, -1.0]), np.array([1.0, 1.0])
+    u, J, g = np.array([0.9, 0.2]), np.array([[0.0, -2.0], [2.0, -3.0]]), np.array([0.7, 0.1])
+    moved = bounded_step(u, J, g, lower, upper)
+    assert np.max(g + J @ (moved - u)) <= 1e-12
+    rng = np.random.default_rng(0)
+    for _ in range(2000):
+        nu, r = int(rng.integers(1, 5)), int(rng.integers(1, 4))
+        lo, hi = -np.ones(nu), np.ones(nu)
+        u, J, g = rng.uniform(-1, 1, nu), rng.normal(size=(r, nu)), rng.uniform(0, 1.5, r)
+        v = bounded_step(u, J, g, lo, hi)
+        c = np.clip(u + np.linalg.lstsq(J, -g, rcond=None)[0], lo, hi)
+        assert np.all(v >= lo) and np.all(v <= hi)
+        assert np.max(g + J @ (v - u)) <= np.max(g + J @ (c - u)) + 1e-12
+
+
+def _terminal_rows_met_by(lay, prob, origin):
+    """Largest ``A_term origin - u_term`` over the finite terminal rows."""
+    rows = lay.A[lay.rows_term] @ origin
+    finite = np.isfinite(prob.u[lay.rows_term])
+    assert finite.sum() >= 1
+    return float(np.max(rows[finite] - prob.u[lay.rows_term][finite]))
+
+
+def test_in_deviations_the_polytope_slack_is_measured_from_the_least_the_reference_needs():
+    model = Quadcopter()
+    mpc = MPC(model, horizon=3.0, dt=0.1, Q=Q_QUAD, R=R_QUAD, terminal="polytope",
+              options={"deviations": True}, **fast_ingredients(model, Q_QUAD, R_QUAD, 0.196))
+    _, x0, theta, _, _, _ = CASES["quad-z1000"]
+    _closed_loop(mpc, x0, theta, 2)
+    lay, prob = mpc.layout, mpc.problem
+    o = prob.origin
+    assert o[lay.s_col] > 1e2  # far from the set: the reference needs a large slack
+    assert _terminal_rows_met_by(lay, prob, o) <= 1e-9 * o[lay.s_col]
+    o2 = o.copy()
+    o2[lay.s_col] *= 0.99
+    assert _terminal_rows_met_by(lay, prob, o2) > 0.0  # the least: any smaller breaks a row
+
+
+def test_in_deviations_the_cone_slack_stays_measured_from_zero():
+    """The exact cone (Clarabel) keeps the slack's origin at 0 (``ExactCone.shift_slack``)."""
+    pytest.importorskip("clarabel")
+    mpc = _controller("quad", "clarabel", deviations=True)
+    _, x0, theta, _, _, _ = CASES["quad-z1000"]
+    _closed_loop(mpc, x0, theta, 2)
+    assert mpc.problem.shifted and mpc.problem.origin[mpc.layout.s_col] == 0.0
+    assert np.any(mpc.problem.origin[mpc.layout.x_cols[-1]] != 0.0)  # the states are shifted
