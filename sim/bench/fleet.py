@@ -21,7 +21,7 @@ JSON carries the load average, so that ratios are read side by side.
 
 ``--evict-mb 2 8 32`` adds the cache experiment: the smallest fleet again, with a buffer of
 each size written after every step, in the same repeats. If the first pair's step grows
-with the buffer as it does with the fleet, the growth is its data leaving the cache.
+with the buffer as it does with the fleet, that points to its data leaving the cache.
 """
 
 from __future__ import annotations
@@ -77,11 +77,11 @@ def _one(s: Scenario, evict_mb: float = 0.0) -> dict[str, Any]:
         marks["loop" if text.startswith("running") else "setup"] = time.perf_counter()
 
     def evict(_info: Any) -> None:
-        if buffer is not None:
-            np.add(buffer, 1.0, out=buffer)
+        assert buffer is not None  # passed only with a buffer
+        np.add(buffer, 1.0, out=buffer)
 
     t0 = time.perf_counter()
-    result = run_scenario(s, on_phase=phase, on_step=evict if buffer is not None else None)
+    result = run_scenario(s, on_phase=phase, on_step=None if buffer is None else evict)
     t1 = time.perf_counter()
     summary = result.summary
     per_agent = [row["step_ms"]["median"] for row in summary["agents"]]
