@@ -26,22 +26,24 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from benchmarks.core_loop import WEIGHTS
 from ltv_mpc import Boat, Quadcopter
 from ltv_mpc.models.base import Model
 from ltv_mpc.solvers import SolveStatus
 from sim.bench.blocks import render_block, writable
 
-#: The core loop's weights (``benchmarks.core_loop``): diagonals of Q and R.
-QUAD_WEIGHTS = ([30.0, 30, 6, 1, 1, 1, 1, 1, 1], [1.0, 1, 1, 1])
-BOAT_WEIGHTS = ([5.0, 5, 1, 1, 1, 1], [1.0, 1, 1])
+#: The core loop's weights (diagonals of Q and R), by vehicle class.
+QUAD_WEIGHTS, BOAT_WEIGHTS = WEIGHTS[Quadcopter.kind], WEIGHTS[Boat.kind]
 
 #: name: (vehicle class, diagonals of Q and R, initial state (padded with zeros), theta)
-CASES: dict[str, tuple[type[Model], tuple[list[float], list[float]], list[float], list[float]]] = {
+Weights = tuple[Sequence[float], Sequence[float]]
+CASES: dict[str, tuple[type[Model], Weights, list[float], list[float]]] = {
     "z1000": (Quadcopter, QUAD_WEIGHTS, [0.0, 0.0, 1000.0], [0.0, 0.0, 0.0]),
     "x1000": (Quadcopter, QUAD_WEIGHTS, [1000.0, 0.0, 5.0], [0.0, 0.0, 0.0]),
     "near": (Quadcopter, QUAD_WEIGHTS, [4.0, 2.0, 5.0], [0.0, 0.0, 0.0]),
