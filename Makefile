@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 export MPLBACKEND := Agg
 
-.PHONY: demo test bench lint typecheck layers docs notebooks docs-figures docs-results bench-record envelope-data docs-envelope docs-scale fleet-scaling fleet-scaling-doc far-starts far-starts-doc clean
+.PHONY: demo test bench lint typecheck layers docs notebooks docs-figures docs-results bench-record envelope-data docs-envelope docs-scale fleet-scaling fleet-scaling-doc far-starts far-starts-doc tail-record tail-doc clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -72,6 +72,21 @@ fleet-scaling-doc: $(STAMP)
 far-starts: $(STAMP)
 	$(BIN)/python -m benchmarks.far_starts --json docs/results/far-starts.json
 	$(BIN)/python -m benchmarks.far_starts --render docs/results/far-starts.json docs/tuning.md
+
+# Issue 16's tail: the quadcopter's steps in `wind` under the candidates, side by side, into
+# docs/results/tail.json, rendered into docs/tuning.md ("Cutting the tail"; -doc: render only).
+TAIL_CANDIDATES = '{"name":"osqp_ipm (default)","solver":"osqp_ipm"}' \
+	'{"name":"osqp (before)","solver":"osqp"}' \
+	'{"name":"osqp, eps_rel=1e-2","solver":"osqp","settings":{"eps_rel":1e-2}}' \
+	'{"name":"osqp_ipm, admm_budget=20","solver":"osqp_ipm","settings":{"admm_budget":20}}' \
+	'{"name":"osqp_ipm, inner polytope","solver":"osqp_ipm","terminal":"polytope"}' \
+	'{"name":"ipm alone","solver":"ipm"}'
+tail-record: $(STAMP)
+	OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 $(BIN)/python -m sim.bench.tail --rounds 5 --json docs/results/tail.json $(TAIL_CANDIDATES)
+	$(BIN)/python -m sim.bench.tail --render docs/results/tail.json docs/tuning.md
+
+tail-doc: $(STAMP)
+	$(BIN)/python -m sim.bench.tail --render docs/results/tail.json docs/tuning.md
 
 far-starts-doc: $(STAMP)
 	$(BIN)/python -m benchmarks.far_starts --render docs/results/far-starts.json docs/tuning.md

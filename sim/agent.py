@@ -35,6 +35,7 @@ from numpy.typing import ArrayLike
 from ltv_mpc import MPC, Model, Plan
 from ltv_mpc.models.base import FloatArray
 from ltv_mpc.models.registry import vehicle_class
+from ltv_mpc.solvers import DEFAULT_SOLVER
 from sim.channel import Message
 from sim.rendezvous import ThetaSet, next_alpha, stopping_met, update_theta
 
@@ -45,7 +46,7 @@ def make_model(kind: str) -> Model:
 
 
 def build_controller(model: Model, *, horizon: float, dt: float, Q: ArrayLike, R: ArrayLike,
-                     terminal: str = "ellipsoid", solver: str = "osqp",
+                     terminal: str = "ellipsoid", solver: str = DEFAULT_SOLVER,
                      solver_settings: Mapping[str, Any] | None = None,
                      options: Mapping[str, Any] | None = None) -> MPC:
     """The agent's MPC with the terminal ingredients of Lemma 1.

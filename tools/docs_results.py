@@ -121,10 +121,17 @@ def fleet_table() -> str:
     return "\n".join(rows)
 
 
+def _solvers() -> str:
+    """The backends of the saved runs (their summaries' ``solver``)."""
+    saved = (_load(stem) for stem, *_ in CASES)
+    return ", ".join(sorted({str(s["solver"]) for s in saved if s is not None})) or "none saved"
+
+
 def readme_block() -> str:
     """The README's results block (between the markers)."""
     return ("Our runs of the paper's scenarios (`make docs-results`: `ltv-mpc simulate NAME`, "
-            "osqp; saved in `docs/results/`), beside what the paper reports:\n\n" + scenario_table()
+            f"{_solvers()}; saved in `docs/results/`), beside what the paper reports:\n\n"
+            + scenario_table()
             + "\n\nWhy they differ, the step times and the benchmark ratios: "
             "[docs/results.md](docs/results.md), [docs/benchmark.md](docs/benchmark.md).\n")
 

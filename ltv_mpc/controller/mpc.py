@@ -65,7 +65,7 @@ from ltv_mpc.qp.fused import (
 from ltv_mpc.qp.layout import build_layout
 from ltv_mpc.solvers.base import Backend, SolveResult, SolveStatus
 from ltv_mpc.solvers.budget import BudgetedBackend
-from ltv_mpc.solvers.registry import backend_info, make_backend
+from ltv_mpc.solvers.registry import DEFAULT_SOLVER, backend_info, make_backend
 from ltv_mpc.validation import (
     horizon_steps,
     matrix,
@@ -168,8 +168,10 @@ class MPC:
     Q, R
         Stage weights: diagonals (lengths nx, nu) or full matrices, positive definite.
     solver
-        ``"osqp"`` (native, default), ``"clarabel"`` (native, exact cones) or any qpsolvers
-        backend name (``"piqp"``, ``"daqp"``, ...).
+        ``"osqp_ipm"`` (default: OSQP, and for a QP it does not solve within 10 iterations an
+        interior point that takes the terminal ellipsoid exactly), ``"osqp"`` (OSQP alone,
+        as in the paper's reproduction), ``"ipm"`` (the interior point alone), ``"clarabel"``
+        (native, exact cones) or any qpsolvers backend name (``"piqp"``, ``"daqp"``, ...).
     terminal
         ``"ellipsoid"`` (default), ``"polytope"`` or ``"none"``.
     terminal_weight
@@ -204,7 +206,7 @@ class MPC:
     """
 
     def __init__(self, model: Model, *, horizon: float, dt: float, Q: ArrayLike, R: ArrayLike,
-                 solver: str = "osqp", terminal: str = "ellipsoid",
+                 solver: str = DEFAULT_SOLVER, terminal: str = "ellipsoid",
                  terminal_weight: ArrayLike | None = None, terminal_gain: ArrayLike | None = None,
                  alpha: float | None = None, ingredients: TerminalIngredients | None = None,
                  solver_settings: Mapping[str, Any] | None = None,

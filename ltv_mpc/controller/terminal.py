@@ -315,6 +315,10 @@ class CuttingPlanes(Terminal):
     def write(self, writer: StepWriter, step: StepData, alpha: float) -> None:
         """Assemble, adding the cut at the reference's terminal state, in one compiled call."""
         problem = self._problem()
+        ellipsoid = problem.terminal_ellipsoid
+        if ellipsoid is not None:
+            ellipsoid.x_bar[:] = step.x_bar
+            ellipsoid.alpha = float(alpha)
         problem.A_changed = True
         slot = self.count % self.options.n_cuts
         if writer.assemble(problem.q, problem.l, problem.u, step.x0, step.U_ref, step.x_bar,
@@ -323,6 +327,13 @@ class CuttingPlanes(Terminal):
             self.count += 1
             self.fresh_slots.append(slot)
         self.shift_slack(writer, step.x_bar, alpha)
+
+    def set_up(self, x_bar: FloatArray, alpha: float) -> None:
+        """The ellipsoid the cuts approximate, for backends that take it exactly
+        (:attr:`QPProblem.terminal_ellipsoid`)."""
+        L = np.asarray(np.linalg.cholesky(self.P), dtype=np.float64)
+        self._problem().terminal_ellipsoid = TerminalCone(L=L, x_bar=np.array(x_bar, dtype=float),
+                                                          alpha=float(alpha))
 
     def after_setup(self, x_bar: FloatArray, alpha: float) -> None:
         """Write the remembered cuts' rows."""

@@ -91,7 +91,8 @@ class Boat(Model):
     heading_index: ClassVar[int | None] = 2
     #: OSQP without Ruiz scaling on the boat's loops (docs/tuning.md).
     solver_settings: ClassVar[Mapping[str, Mapping[str, Any]]] = MappingProxyType(
-        {"osqp": MappingProxyType({"scaling": 0}), "osqp_fresh": MappingProxyType({"scaling": 0})})
+        {"osqp": MappingProxyType({"scaling": 0}), "osqp_fresh": MappingProxyType({"scaling": 0}),
+         "osqp_ipm": MappingProxyType({"scaling": 0})})
     state_names: ClassVar[tuple[str, ...]] = ("px", "py", "psi", "vx", "vy", "omega")
     input_names: ClassVar[tuple[str, ...]] = ("tau_x", "tau_y", "tau_omega")
     rhs_kernel = staticmethod(boat_rhs)

@@ -43,6 +43,11 @@ class QPProblem:
         distance from the origin of the state space. Zeros by default (absolute coordinates).
     shifted
         Whether :attr:`origin` may be non-zero (set with it): backends skip the shift if not.
+    terminal_ellipsoid
+        The ellipsoid that the terminal rows approximate by tangent cuts (the pure QP variant
+        with cutting planes), for a backend that can also take it exactly: the interior point
+        of ``osqp_ipm`` solves with it in place of the cut rows. ``None`` otherwise; pure QP
+        backends ignore it.
     P_changed, A_changed
         Set by the writers, cleared by the backend after it has read them, so that a backend
         refactors only when the matrices really changed.
@@ -53,6 +58,7 @@ class QPProblem:
     l: FloatArray
     u: FloatArray
     terminal_cone: TerminalCone | None = None
+    terminal_ellipsoid: TerminalCone | None = None
     origin: FloatArray = field(default_factory=lambda: np.zeros(0))
     shifted: bool = False
     P_changed: bool = True

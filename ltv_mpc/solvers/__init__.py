@@ -2,6 +2,7 @@
 
 from ltv_mpc.solvers.base import Backend, BackendInfo, SolveResult, SolveStatus
 from ltv_mpc.solvers.registry import (
+    DEFAULT_SOLVER,
     available_backends,
     backend_info,
     known_backends,
@@ -10,5 +11,6 @@ from ltv_mpc.solvers.registry import (
     register,
 )
 
-__all__ = ["Backend", "BackendInfo", "SolveResult", "SolveStatus", "available_backends",
-           "backend_info", "known_backends", "make_backend", "model_settings", "register"]
+__all__ = ["DEFAULT_SOLVER", "Backend", "BackendInfo", "SolveResult", "SolveStatus",
+           "available_backends", "backend_info", "known_backends", "make_backend",
+           "model_settings", "register"]

@@ -14,7 +14,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from ltv_mpc.errors import SolverNotFound, abbreviated
-from ltv_mpc.solvers import clarabel_, osqp_, qpsolvers_
+from ltv_mpc.solvers import clarabel_, ipm_, osqp_, qpsolvers_
 from ltv_mpc.solvers.base import Backend, BackendInfo
 from ltv_mpc.validation import settings_mapping
 
@@ -23,10 +23,15 @@ logger = logging.getLogger(__name__)
 #: Extra for the names that are not in the registry: the bundle of the supported solvers.
 ALL_SOLVERS_EXTRA = "solvers"
 
+#: The backend of ``MPC(solver=...)`` and of a scenario without ``solver``: OSQP warm-started,
+#: and for a QP it does not solve within its iteration budget, the interior point
+#: (:mod:`ltv_mpc.solvers.ipm_`; docs/tuning.md, "Cutting the tail").
+DEFAULT_SOLVER = "osqp_ipm"
+
 #: Every registered backend by name; the built-ins first, filled at import.
 _REGISTRY: dict[str, BackendInfo] = {
     info.name: info
-    for info in (*osqp_.backend_infos(), *clarabel_.backend_infos(),
+    for info in (*osqp_.backend_infos(), *ipm_.backend_infos(), *clarabel_.backend_infos(),
                  *qpsolvers_.backend_infos())
 }
 

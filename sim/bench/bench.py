@@ -76,7 +76,7 @@ logger = logging.getLogger(__name__)
 PROG = "ltv-mpc bench"
 DEFAULT_HORIZONS = (10, 20, 30, 50, 80)
 QUICK_HORIZONS = (10, 30)
-CORE_BACKENDS = ("osqp", "osqp_fresh", "clarabel")
+CORE_BACKENDS = ("osqp_ipm", "osqp", "osqp_fresh", "clarabel")
 #: The stricter per-step budget, in milliseconds (the sampling period is the other deadline).
 BUDGET_MS = 10.0
 PHASES = ("linearize", "assemble", "solve", "trigger")

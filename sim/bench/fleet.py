@@ -39,12 +39,13 @@ from typing import Any
 import numpy as np
 
 from ltv_mpc.models import Boat, Quadcopter
+from ltv_mpc.solvers import DEFAULT_SOLVER
 from sim.bench.blocks import render_block, writable
 from sim.landing import LandingConfig
 from sim.scenario import AgentSpec, Scenario
 
 
-def pairs_scenario(n: int, *, duration: float = 3.0, solver: str = "osqp") -> Scenario:
+def pairs_scenario(n: int, *, duration: float = 3.0, solver: str = DEFAULT_SOLVER) -> Scenario:
     """``n`` quadcopter-boat pairs on a circle: quadcopter ``j`` starts at angle ``2 pi j/n``
     (radius 8 m, height 5 m) and lands on the boat that starts across the circle from it
     (radius 5 m, heading to the centre), so the approach paths cross near the centre. Every
@@ -118,7 +119,7 @@ def cpu_caches() -> dict[str, str]:
 
 
 def fleet_record(pairs: Sequence[int], *, repeats: int = 3, duration: float = 3.0,
-                 solver: str = "osqp", evict_mb: Sequence[float] = ()) -> dict[str, Any]:
+                 solver: str = DEFAULT_SOLVER, evict_mb: Sequence[float] = ()) -> dict[str, Any]:
     """The scaling record: one row per fleet size, medians over interleaved repeats.
 
     With ``evict_mb``, also one row per size of the smallest fleet run with a buffer of that
@@ -215,7 +216,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=3, help="interleaved repeats (3)")
     parser.add_argument("--duration", type=float, default=3.0,
                         help="simulated seconds per run (default 3: no touchdown)")
-    parser.add_argument("--solver", default="osqp", help="backend (default osqp)")
+    parser.add_argument("--solver", default=DEFAULT_SOLVER,
+                        help=f"backend (default {DEFAULT_SOLVER})")
     parser.add_argument("--evict-mb", type=float, nargs="+", default=[], metavar="MIB",
                         help="also run the smallest fleet with a buffer of each size written "
                              "after every step (the cache experiment)")

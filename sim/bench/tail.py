@@ -110,8 +110,9 @@ configurations, the candidates interleaved (each round runs every candidate once
 rotating) with BLAS and OpenMP pinned to one thread.
 
 A candidate is a JSON object with optional keys "name", "settings" (backend settings over the
-vehicle's, e.g. {"eps_rel": 1e-2}) and "options" (MPCOptions fields, e.g.
-{"max_cut_resolves": 1}), applied to the agent's controller only; '{}' is today's configuration.
+vehicle's, e.g. {"eps_rel": 1e-2}), "options" (MPCOptions fields, e.g.
+{"max_cut_resolves": 1}), "solver" (a backend name, e.g. "osqp_ipm") and "terminal" ("ellipsoid",
+"polytope"), applied to the agent's controller only; '{}' is the scenario's configuration.
 Per candidate: the agent's step (ms) pooled over the rounds after each run's first step
 (median, p99, max, and the range of the rounds' maxima), the same statistics of the per-step
 minima over the rounds when every round made the same iterations, its QP iterations (sum, max), the
@@ -120,19 +121,23 @@ rendezvous and touchdown times, landing offset, fallbacks)."""
 
 
 @contextlib.contextmanager
-def _options_for(kind: str, options: Mapping[str, Any]) -> Iterator[None]:
-    """Give the MPC of every ``kind`` agent these :class:`ltv_mpc.MPCOptions` fields (the
-    simulator's controller factory wrapped for the duration; nothing else changes)."""
+def _options_for(kind: str, options: Mapping[str, Any],
+                 controller: Mapping[str, str] | None = None) -> Iterator[None]:
+    """Give the MPC of every ``kind`` agent these :class:`ltv_mpc.MPCOptions` fields and the
+    ``controller`` arguments (``solver``, ``terminal``) (the simulator's controller factory
+    wrapped for the duration; nothing else changes)."""
     import sim.runner as runner
 
-    if not options:
+    if not options and not controller:
         yield
         return
     build = runner.build_controller
 
     def with_options(model: Any, **kwargs: Any) -> Any:
         if model.kind == kind:
-            kwargs["options"] = {**(kwargs.get("options") or {}), **options}
+            if options:
+                kwargs["options"] = {**(kwargs.get("options") or {}), **options}
+            kwargs.update(controller or {})
         return build(model, **kwargs)
 
     runner.build_controller = with_options
@@ -147,11 +152,16 @@ def _candidate(text: str, index: int) -> dict[str, Any]:
         value = json.loads(text)
     except json.JSONDecodeError as exc:
         raise SystemExit(f"candidate {index}: not JSON ({exc})") from None
-    if not isinstance(value, dict) or set(value) - {"name", "settings", "options"}:
-        raise SystemExit(f"candidate {index}: expected an object with keys name, settings, "
-                         f"options, got {text!r}")
+    keys = {"name", "settings", "options", "solver", "terminal"}
+    if not isinstance(value, dict) or set(value) - keys:
+        raise SystemExit(f"candidate {index}: expected an object with keys "
+                         f"{', '.join(sorted(keys))}, got {text!r}")
+    controller = {k: value[k] for k in ("solver", "terminal") if k in value}
+    for key, given in controller.items():
+        if not isinstance(given, str):
+            raise SystemExit(f"candidate {index}: {key} must be a string, got {given!r}")
     return {"name": str(value.get("name") or text), "settings": dict(value.get("settings") or {}),
-            "options": dict(value.get("options") or {})}
+            "options": dict(value.get("options") or {}), "controller": controller}
 
 
 def side_by_side(scenario: Any, kind: str, candidates: Sequence[Mapping[str, Any]],
@@ -165,7 +175,7 @@ def side_by_side(scenario: Any, kind: str, candidates: Sequence[Mapping[str, Any
     for r in range(rounds):
         for j in [(r + c) % len(candidates) for c in range(len(candidates))]:
             cand, flags = candidates[j], StepFlags()
-            with _options_for(kind, cand["options"]):
+            with _options_for(kind, cand["options"], cand.get("controller")):
                 result = run_scenario(scenario, on_step=flags,
                                       settings_by_kind={kind: cand["settings"]})
             runs[j].append((result, flags))
@@ -188,7 +198,8 @@ def _side_record(cand: Mapping[str, Any], got: list[tuple[Any, Any]], index: int
                if same and len({t.size for t in steps}) == 1 else None)
     return {
         "name": cand["name"], "settings": dict(cand["settings"]),
-        "options": dict(cand["options"]), "rounds": len(got),
+        "options": dict(cand["options"]), "controller": dict(cand.get("controller") or {}),
+        "rounds": len(got),
         "step_ms": {"median": float(np.median(rest)), "p99": float(np.percentile(rest, 99)),
                     "max": float(np.max(rest)),
                     "round_max": [float(np.max(t[1:])) for t in steps]},
@@ -226,22 +237,54 @@ def _table(records: Sequence[Mapping[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+#: The markers of the record's block in docs/tuning.md.
+BEGIN, END = "<!-- tail:begin -->", "<!-- tail:end -->"
+
+
+def render(record: Mapping[str, Any]) -> str:
+    """The saved record's Markdown: the command's table, its scenario and the machine's load."""
+    load = record.get("load_average")
+    load_text = "" if not load else f", load average after the run {load[0]:.2f}"
+    return (f"`{record['command']}` ({record['scenario']}, agent {record['agent']}, "
+            f"{record['records'][0]['rounds']} rounds interleaved, BLAS and OpenMP pinned to one "
+            f"thread{load_text}; saved in `docs/results/tail.json`):\n\n"
+            + _table(record["records"]) + "\n")
+
+
+def _fail(message: str) -> int:
+    print(f"python -m sim.bench.tail: {message}", file=sys.stderr)
+    return 2
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m sim.bench.tail [SCENARIO] [--agent KIND] [--rounds R] [--json FILE] CAND...``"""
+    """``python -m sim.bench.tail [SCENARIO] [--agent KIND] [--rounds R] [--json FILE] CAND...``
+    or ``python -m sim.bench.tail --render JSON PAGE``."""
     from ltv_mpc.models import Quadcopter
+    from sim.bench.blocks import render_block, writable
     from sim.bench.threads import pinned_threads
     from sim.scenario import load_scenario
 
     p = argparse.ArgumentParser(prog="python -m sim.bench.tail", description=USAGE,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("candidates", nargs="+", help="JSON objects (see above)")
+    p.add_argument("candidates", nargs="*", help="JSON objects (see above)")
     p.add_argument("--scenario", default="wind", help="built-in name or TOML file (wind)")
     p.add_argument("--agent", default=Quadcopter.kind,
                    help=f"the agent kind ({Quadcopter.kind})")
     p.add_argument("--rounds", type=int, default=3, help="runs of each candidate (3)")
-    p.add_argument("--json", metavar="FILE", help="write the records as JSON")
+    p.add_argument("--json", type=Path, metavar="FILE", help="write the records as JSON")
+    p.add_argument("--render", nargs=2, type=Path, metavar=("JSON", "PAGE"),
+                   help="render a saved JSON into the page's marked block and stop")
     args = p.parse_args(argv)
+    if args.render:
+        problem = render_block(args.render[0], args.render[1], BEGIN, END, render)
+        return 0 if problem is None else _fail(f"--render: {problem}")
+    if not args.candidates:
+        return _fail("no candidate: give at least one JSON object ('{}' is the scenario's "
+                     "configuration)")
     candidates = [_candidate(text, i) for i, text in enumerate(args.candidates)]
+    problem = None if args.json is None else writable(args.json)
+    if problem is not None:
+        return _fail(f"--json: {problem}")
     scenario = load_scenario(args.scenario)
     with pinned_threads(1) as pinning:
         records = side_by_side(scenario, args.agent, candidates, max(args.rounds, 1))
@@ -250,9 +293,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"scenario {scenario.name}, agent {args.agent}, {max(args.rounds, 1)} rounds "
           f"interleaved, threads pinned, load average after {load}")
     if args.json:
-        Path(args.json).write_text(json.dumps({"scenario": scenario.name, "agent": args.agent,
-                                               "load_average": load, "pinning": pinning,
-                                               "records": records}, indent=1, default=str))
+        command = "python -m sim.bench.tail " + " ".join(
+            [f"--scenario {args.scenario}", f"--agent {args.agent}",
+             f"--rounds {max(args.rounds, 1)}"] + [f"'{c}'" for c in args.candidates])
+        args.json.write_text(json.dumps({"scenario": scenario.name, "agent": args.agent,
+                                         "command": command, "load_average": load,
+                                         "pinning": pinning, "records": records},
+                                        indent=1, default=str), encoding="utf-8")
     return 0
 
 

@@ -40,6 +40,7 @@ import numpy as np
 
 from ltv_mpc.errors import ConfigError, bad_value, check_fields
 from ltv_mpc.models import Boat, Quadcopter
+from ltv_mpc.solvers import DEFAULT_SOLVER
 from sim import results
 from sim.campaign.executors import Executor, ProcessExecutor
 from sim.campaign.runs import ROW_COLUMNS, Progress, RunItem, execute
@@ -81,7 +82,7 @@ class CampaignConfig:
     max_duplicate: float = 0.2
     fault_probability: float = 0.3
     resend: str = "none"
-    solver: str = "osqp"
+    solver: str = DEFAULT_SOLVER
     max_groups: int = 1
     max_landers: int = 1
     max_platform_wind: float = 1.5

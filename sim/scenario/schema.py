@@ -25,7 +25,7 @@ from ltv_mpc.models.base import FloatArray, Model
 from ltv_mpc.models.boat import Boat
 from ltv_mpc.models.quadcopter import Quadcopter
 from ltv_mpc.models.registry import vehicle_class
-from ltv_mpc.solvers import known_backends
+from ltv_mpc.solvers import DEFAULT_SOLVER, known_backends
 from sim.channel import NetworkConfig
 from sim.faults import FaultConfig
 from sim.landing import LandingConfig
@@ -450,7 +450,7 @@ class Scenario:
     eta: float = 0.1
     epsilon: float = 0.1
     terminal: str = "ellipsoid"
-    solver: str = "osqp"
+    solver: str = DEFAULT_SOLVER
     mode: str = "sequential"
     alpha_policy: str = "lemma2"
     platform_height: float = 0.0

@@ -206,7 +206,8 @@ def test_side_by_side_applies_each_candidate_to_its_agent_only():
     short = builtin("nominal").replace(duration=0.5)
     today, capped, option = side_by_side(short, "quadcopter", [
         {"name": "today", "settings": {}, "options": {}},
-        {"name": "capped", "settings": {"max_iter": 1}, "options": {}},
+        {"name": "capped", "settings": {"max_iter": 1}, "options": {},
+         "controller": {"solver": "osqp"}},
         {"name": "budget", "settings": {}, "options": {"time_budget_ms": 1e-6}}], rounds=2)
     assert today["fallback_steps"] == 0 and capped["fallback_steps"] > 0
     assert today["rounds"] == 2 and today["tail"]["of_steps"] == 2 * 4
@@ -215,3 +216,22 @@ def test_side_by_side_applies_each_candidate_to_its_agent_only():
     assert option["fallback_steps"] == 4 and option["iterations"]["sum"] == 0
     with pytest.raises(SystemExit, match="candidate 0"):
         main(["--scenario", "nominal", '{"nmae": 1}'])
+
+
+def test_side_by_side_gives_the_candidates_solver_and_terminal_to_its_agent_only():
+    """A candidate's ``solver`` and ``terminal`` reach the chosen agent's controller: with a
+    budget of one ADMM iteration the hybrid hands its QPs to the interior point, whose
+    iterations differ from OSQP's; the record keeps them; a bad value is one line."""
+    from sim.bench.tail import _candidate, side_by_side
+    from sim.scenario import builtin
+
+    short = builtin("nominal").replace(duration=0.5)
+    today, hybrid = side_by_side(short, "quadcopter", [
+        {"name": "today", "settings": {}, "options": {}},
+        {"name": "hybrid", "settings": {"admm_budget": 1}, "options": {},
+         "controller": {"solver": "osqp_ipm", "terminal": "polytope"}}], rounds=1)
+    assert hybrid["controller"] == {"solver": "osqp_ipm", "terminal": "polytope"}
+    assert hybrid["fallback_steps"] == 0 and today["fallback_steps"] == 0
+    assert hybrid["iterations"]["sum"] != today["iterations"]["sum"]
+    with pytest.raises(SystemExit, match="candidate 2: solver must be a string"):
+        _candidate('{"solver": 3}', 2)

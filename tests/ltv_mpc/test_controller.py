@@ -118,12 +118,18 @@ def test_boat_runs_its_tuned_osqp_settings_and_they_leave_the_closed_loop_unchan
     model, Q, R, extra = boat_setup
     tuned = type(model).solver_settings["osqp"]
     assert tuned and all(DEFAULT_SETTINGS[k] != v for k, v in tuned.items())
-    assert MPC(model, horizon=3.0, dt=0.1, Q=Q, R=R, **extra).backend.settings == {
+    assert MPC(model, horizon=3.0, dt=0.1, Q=Q, R=R, solver="osqp", **extra).backend.settings == {
         **DEFAULT_SETTINGS, **tuned}
-    mine = MPC(model, horizon=3.0, dt=0.1, Q=Q, R=R, solver_settings={"scaling": 1}, **extra)
+    mine = MPC(model, horizon=3.0, dt=0.1, Q=Q, R=R, solver="osqp", solver_settings={"scaling": 1},
+               **extra)
     assert mine.backend.settings == {**DEFAULT_SETTINGS, **tuned, "scaling": 1}
     qm, qQ, qR, qextra = quad_setup
-    assert MPC(qm, horizon=3.0, dt=0.1, Q=qQ, R=qR, **qextra).backend.settings == DEFAULT_SETTINGS
+    assert MPC(qm, horizon=3.0, dt=0.1, Q=qQ, R=qR, solver="osqp",
+               **qextra).backend.settings == DEFAULT_SETTINGS
+    # the default hybrid's OSQP runs the boat's tuned settings too
+    hybrid = MPC(model, horizon=3.0, dt=0.1, Q=Q, R=R, **extra).backend.settings
+    assert all(hybrid[k] == v for k, v in type(model).solver_settings["osqp_ipm"].items())
+    assert dict(type(model).solver_settings["osqp_ipm"]) == dict(tuned)
 
     x0 = np.zeros(model.nx)
     x0[:2] = [-3.0, -1.5]
@@ -228,7 +234,7 @@ def test_out_of_reach_steps_on_osqp_or_on_the_conic_delegate(quad_setup, delegat
                     > mpc.options.cut_tolerance * mpc.alpha_bar]
     assert out_of_reach, "the set should stay out of reach after the cold start"
     for k in range(1, 12):
-        expected = "clarabel" if (delegate and k in out_of_reach) else "osqp"
+        expected = "clarabel" if (delegate and k in out_of_reach) else mpc.solver
         assert plans[k].solver == expected, (k, plans[k].solver)
         assert not plans[k].fallback
     # reachable again: the slack is zero to the solver's tolerance and the hard set holds

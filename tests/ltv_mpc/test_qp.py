@@ -71,7 +71,7 @@ def dense_reference(model, Q, R, P, dt, N, x0, theta, U_ref, trust, facets):
 def test_assembled_qp_equals_dense_reference(which, quad_setup, boat_setup):
     model, Q, R, extra = quad_setup if which == "quad" else boat_setup
     N, dt = 6, 0.1
-    mpc = MPC(model, horizon=N * dt, dt=dt, Q=Q, R=R, terminal="none", **extra,
+    mpc = MPC(model, horizon=N * dt, dt=dt, Q=Q, R=R, terminal="none", solver="osqp", **extra,
               solver_settings={"eps_abs": 1e-10, "eps_rel": 1e-10, "max_iter": 100000,
                                "polishing": True, "scaling": 10},
               options={"cold_start_iterations": 1, "cold_start_proximal": 0.0})
@@ -103,6 +103,8 @@ def test_pattern_never_changes_and_solver_set_up_once(quad_setup):
     before = (A.indptr.copy(), A.indices.copy(), P.indptr.copy(), P.indices.copy())
     data_id = (id(A.data), id(P.data))
     workspace = mpc.backend._solver
+    assert mpc.solver == "osqp_ipm"  # the default: OSQP and the interior point's structure
+    structure = mpc.backend._ipm.structure
     x = np.zeros(9)
     x[:3] = [4.0, 2.0, 5.0]
     theta = np.array([-0.67, -0.33, 0.0])
@@ -111,7 +113,7 @@ def test_pattern_never_changes_and_solver_set_up_once(quad_setup):
     for k in range(40):
         plan = mpc.solve(x, theta + (0.1 * (k % 3)) * np.array([0, 1.0, 0]))
         x = rollout(model, x, plan.inputs[:1], 0.1)[1]
-        if plan.solver == "osqp":  # not a step taken by the conic delegate
+        if plan.solver == mpc.solver:  # not a step taken by the conic delegate
             own += 1
             changed += int(not np.array_equal(last, A.data))
         last = A.data.copy()
@@ -120,6 +122,7 @@ def test_pattern_never_changes_and_solver_set_up_once(quad_setup):
         np.testing.assert_array_equal(b, a)
     assert (id(A.data), id(P.data)) == data_id  # values were written in place
     assert mpc.backend._solver is workspace  # OSQP workspace set up once
+    assert mpc.backend._ipm.structure is structure  # and the interior point's
     assert own >= 30 and changed == own  # the values really did change at every own step
 
 

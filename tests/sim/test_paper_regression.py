@@ -3,8 +3,14 @@
 Reference values: ``ltv-mpc simulate NAME --no-plots --json -`` on commit 767827a (the last
 commit before the library redesign of issues 13-18), osqp. What must not move: θ updates,
 messages, rendezvous and touchdown times (exact: they are sample times), the landing offset
-(within 1 mm; the plant's RK4 now shares the controller's arithmetic, which moves the offset
-by less than 1e-9 m).
+(within 1 mm with ``solver="osqp"``, the reproduction's solver; the plant's RK4 now shares the
+controller's arithmetic, which moves the offset by less than 1e-9 m).
+
+The built-in scenarios now run the default backend, ``osqp_ipm``: OSQP, and the interior point
+for the QPs OSQP does not solve within its iteration budget. It solves those (theta moving, in
+``wind``) to 1e-6 where OSQP stopped at its ``eps_rel = 1e-3``, and the landing offset moves by
+up to 2 mm (issue 15's tolerance for the paper's results: "landing offset within 2 mm"); the
+rest must not move.
 """
 
 from __future__ import annotations
@@ -22,12 +28,19 @@ REFERENCE = {
 }
 
 
+#: solver: tolerance on the landing offset, m
+OFFSET_TOLERANCE = {"osqp": 1e-3, "osqp_ipm": 2e-3}
+
+
 @pytest.mark.slow
+@pytest.mark.parametrize("solver", sorted(OFFSET_TOLERANCE))
 @pytest.mark.parametrize("name", sorted(REFERENCE))
-def test_paper_scenario_unchanged(name: str) -> None:
-    s = run_scenario(builtin(name)).summary
+def test_paper_scenario_unchanged(name: str, solver: str) -> None:
+    scenario = builtin(name)
+    assert scenario.solver == "osqp_ipm"  # the built-ins run the default
+    s = run_scenario(scenario, solver=solver).summary
     updates, messages, rendezvous, touchdown, offset = REFERENCE[name]
     assert (s["theta_updates"], s["messages_sent"]) == (updates, messages)
     assert s["rendezvous"] and s["rendezvous_time"] == pytest.approx(rendezvous, abs=1e-9)
     assert s["landed"] and s["touchdown_time"] == pytest.approx(touchdown, abs=1e-9)
-    assert s["landing_offset_xy"] == pytest.approx(offset, abs=1e-3)
+    assert s["landing_offset_xy"] == pytest.approx(offset, abs=OFFSET_TOLERANCE[solver])

@@ -128,11 +128,14 @@ def test_solver_settings_reach_every_agent():
     from ltv_mpc import ConfigError
 
     short = builtin("nominal").replace(duration=0.3)
-    capped = run_scenario(short, solver_settings={"max_iter": 1})
+    capped = run_scenario(short, solver="osqp", solver_settings={"max_iter": 1})
     assert capped.summary["fallback_steps"] > 0
-    assert run_scenario(short).summary["fallback_steps"] == 0
-    with pytest.raises(ConfigError, match="solver_settings"):
-        run_scenario(short, solver_settings={"not_an_osqp_setting": 1})
+    assert run_scenario(short, solver="osqp").summary["fallback_steps"] == 0
+    # the default hybrid hands the QPs OSQP leaves unsolved to its interior point
+    assert run_scenario(short, solver_settings={"max_iter": 1}).summary["fallback_steps"] == 0
+    for solver in ("osqp", "osqp_ipm"):
+        with pytest.raises(ConfigError, match="solver_settings"):
+            run_scenario(short, solver=solver, solver_settings={"not_an_osqp_setting": 1})
 
 
 def test_settings_by_kind_reach_only_that_vehicle_and_are_recorded(tmp_path):
@@ -145,7 +148,7 @@ def test_settings_by_kind_reach_only_that_vehicle_and_are_recorded(tmp_path):
     short = builtin("nominal").replace(duration=0.3)
     # an iteration cap of 1 for everyone, lifted again for the boat (a key of both levels),
     # whose tuned scaling is also overridden: only the quadcopter's QPs stay unsolved
-    r = run_scenario(short, out_dir=tmp_path, solver_settings={"max_iter": 1},
+    r = run_scenario(short, out_dir=tmp_path, solver="osqp", solver_settings={"max_iter": 1},
                      settings_by_kind={"boat": {"max_iter": np.int64(4000), "scaling": 1}})
     quad, boat = r.summary["agents"]
     assert (quad["kind"], boat["kind"]) == ("quadcopter", "boat")

@@ -72,7 +72,10 @@ def _outside_capture_heights(result: RunResult) -> np.ndarray:
 def test_paper_scenarios_in_direct_mode_are_unchanged(name: str) -> None:
     scenario = builtin(name)
     assert scenario.landing.mode == "direct"
-    s = run_scenario(scenario).summary
+    # OSQP's reference values: the final theta follows every digit of the QPs' solutions
+    # (OSQP at eps_rel 1e-6 moves it by 0.16 m in wind); the default backend's run is checked
+    # in tests/sim/test_paper_regression.py
+    s = run_scenario(scenario, solver="osqp").summary
     updates, messages, t_rv, t_td, offset, theta = PAPER[name]
     assert s["theta_updates"] == updates
     assert s["messages_sent"] == messages

@@ -1,0 +1,497 @@
+"""An interior-point backend on the QP's fixed pattern, and the ADMM-then-interior-point hybrid.
+
+``ipm``
+    A Mehrotra predictor-corrector interior point (:mod:`ltv_mpc.solvers.ipm_kernels`), set up
+    once per agent: the KKT pattern, a minimum-degree ordering and the symbolic LDL^T are
+    computed at :meth:`IpmBackend.setup`; each solve only refactors numerically. Its work
+    hardly depends on the active set or the conditioning: about 10-15 iterations of one
+    factorization and two triangular solves each, where ADMM may need hundreds.
+``osqp_ipm``
+    OSQP with an iteration budget (``admm_budget``); a QP that OSQP does not solve within it is
+    solved by the interior point from scratch. The easy steps keep OSQP's warm-started speed;
+    the hard ones (theta moving, many inputs saturating) cost one interior-point solve.
+
+Both are pure QP backends (``conic = False``): the ellipsoidal terminal set comes as cutting
+planes or as the inner polytope (``terminal="polytope"``, no re-solves).
+"""
+
+from __future__ import annotations
+
+import heapq
+import time
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from ltv_mpc.errors import ConfigError, bad_value
+from ltv_mpc.models.base import FloatArray
+from ltv_mpc.qp.assemble import QPProblem
+from ltv_mpc.qp.fused import BoundKernel, clip_bounds_into
+from ltv_mpc.solvers import ipm_kernels as kern
+from ltv_mpc.solvers.base import BackendInfo, SolveResult, SolveStatus, checked
+from ltv_mpc.solvers.osqp_ import DEFAULT_SETTINGS, OSQP_INFTY, OsqpBackend
+
+#: Settings of the interior point: stopping tolerance ``eps`` (dual residual relative to
+#: ``1 + ||q||``, primal to ``1 + ||bounds||``, mean complementarity absolute), ``max_iter``,
+#: the static regularization ``delta`` of the KKT matrix, and the start: slacks at least
+#: ``initial_slack``, multipliers ``initial_dual``.
+IPM_DEFAULTS: dict[str, Any] = {"eps": 1e-6, "max_iter": 50, "delta": 1e-9,
+                                "initial_slack": 1.0, "initial_dual": 10.0}
+
+#: The hybrid's own setting: OSQP's iteration budget before the interior point takes over.
+HYBRID_DEFAULTS: dict[str, Any] = {"admm_budget": 10}
+
+_STATUS = {kern.SOLVED: (SolveStatus.SOLVED, "solved"),
+           kern.MAX_ITER: (SolveStatus.MAX_ITERATIONS, "maximum iterations reached"),
+           kern.NUMERICAL: (SolveStatus.NUMERICAL_ERROR, "non-finite iterate"),
+           kern.BAD_DATA: (SolveStatus.FAILED, "bad data: some l > u or NaN bound")}
+
+
+def minimum_degree(adjacency: list[set[int]]) -> np.ndarray:
+    """An elimination order of the graph by minimum degree (exact degrees, lazy heap).
+
+    Parameters
+    ----------
+    adjacency
+        ``adjacency[i]``: the neighbours of node ``i`` (symmetric, no self loops); consumed.
+
+    Returns
+    -------
+    ndarray
+        The nodes in elimination order, shape (N,).
+    """
+    N = len(adjacency)
+    heap = [(len(nb), i) for i, nb in enumerate(adjacency)]
+    heapq.heapify(heap)
+    done = np.zeros(N, dtype=bool)
+    order: list[int] = []
+    while heap:
+        degree, v = heapq.heappop(heap)
+        if done[v] or degree != len(adjacency[v]):
+            continue
+        done[v] = True
+        order.append(v)
+        nb = adjacency[v]
+        for w in nb:
+            adjacency[w] |= nb
+            adjacency[w].discard(w)
+            adjacency[w].discard(v)
+            heapq.heappush(heap, (len(adjacency[w]), w))
+        adjacency[v] = set()
+    return np.asarray(order, dtype=np.int64)
+
+
+class KktStructure:
+    """The reduced KKT matrix's fixed pattern, ordering and symbolic factorization.
+
+    Parameters
+    ----------
+    P
+        Upper triangle of the cost's Hessian, CSC, shape (n, n): its pattern is final.
+    A
+        Constraint matrix, CSC, shape (m, n): its pattern is final.
+    equality
+        Boolean mask of the rows of ``A`` that are equalities (``l == u`` at every solve),
+        shape (m,).
+
+    Attributes
+    ----------
+    n, m, ne
+        Variables, rows of ``A``, equality rows.
+    nnz_L
+        Non-zeros of the factor ``L`` (the ordering's fill).
+    ellipsoid
+        ``(cols, s_col, L)``: the exact terminal constraint ``||L^T (z[cols] - c)|| <= alpha +
+        z[s_col]`` the solves may add (``s_col = -1``: no slack); its block of ``K`` joins the
+        pattern. ``None``: none.
+    """
+
+    def __init__(self, P: sp.csc_matrix, A: sp.csc_matrix, equality: np.ndarray,
+                 ellipsoid: tuple[np.ndarray, int, FloatArray] | None = None) -> None:
+        P, A = sp.csc_matrix(P), sp.csc_matrix(A)
+        n, m = P.shape[0], A.shape[0]
+        eq = np.asarray(equality, dtype=bool)
+        if A.shape[1] != n or eq.shape != (m,):
+            raise ConfigError(f"KKT: P {P.shape}, A {A.shape}, equality {eq.shape}: "
+                              "expected (n, n), (m, n), (m,)")
+        self.n, self.m = n, m
+        eq_rows = np.flatnonzero(eq)
+        ne = self.ne = int(eq_rows.size)
+        N = n + ne
+        self.eq_index = np.zeros(m, dtype=np.int64)
+        self.eq_index[eq_rows] = np.arange(ne)
+        self.is_eq = eq.copy()
+        P_cols = np.repeat(np.arange(n), np.diff(P.indptr))
+        A_cols = np.repeat(np.arange(n), np.diff(A.indptr))
+        A_rows = A.indices.astype(np.int64)
+        by_row = np.lexsort((A_cols, A_rows))  # CSC entries ordered by (row, column)
+        row_ptr = np.zeros(m + 1, dtype=np.int64)
+        row_ptr[1:] = np.cumsum(np.bincount(A_rows, minlength=m))
+        # every entry (i, j) of K that can be non-zero, in KKT numbering (variables, then
+        # the equalities' multipliers)
+        pairs: list[tuple[np.ndarray, np.ndarray]] = [(P.indices, P_cols),
+                                                      (np.arange(N), np.arange(N))]
+        if ellipsoid is not None:
+            cols, s_col, L = ellipsoid
+            block = np.concatenate([np.asarray(cols, np.int64),
+                                    [int(s_col)] if s_col >= 0 else []]).astype(np.int64)
+            a, b = np.meshgrid(block, block, indexing="ij")
+            pairs.append((a.ravel(), b.ravel()))
+            self.soc_cols = np.ascontiguousarray(cols, dtype=np.int64)
+            self.soc_s = int(s_col)
+            self.soc_Lt = np.ascontiguousarray(np.asarray(L, dtype=float).T)
+        else:
+            block = np.zeros(0, np.int64)
+            self.soc_cols, self.soc_s = np.zeros(0, np.int64), -1
+            self.soc_Lt = np.zeros((0, 0))
+        self._row_pairs: list[tuple[int, np.ndarray]] = []
+        for r in range(m):
+            ids = by_row[row_ptr[r]:row_ptr[r + 1]]
+            cols = A_cols[ids]
+            if eq[r]:
+                pairs.append((np.full(cols.size, n + self.eq_index[r]), cols))
+            else:
+                a, b = np.meshgrid(cols, cols, indexing="ij")
+                pairs.append((a.ravel(), b.ravel()))
+                self._row_pairs.append((r, ids))
+        I = np.concatenate([p[0] for p in pairs]).astype(np.int64)
+        J = np.concatenate([p[1] for p in pairs]).astype(np.int64)
+        adjacency: list[set[int]] = [set() for _ in range(N)]
+        for i, j in zip(I.tolist(), J.tolist(), strict=True):
+            if i != j:
+                adjacency[i].add(j)
+                adjacency[j].add(i)
+        perm = minimum_degree(adjacency)
+        self.iperm = np.empty(N, dtype=np.int64)
+        self.iperm[perm] = np.arange(N)
+        pi, pj = self.iperm[I], self.iperm[J]
+        lo, hi = np.minimum(pi, pj), np.maximum(pi, pj)
+        U = sp.csc_matrix((np.ones(lo.size), (lo, hi)), shape=(N, N))
+        U.sum_duplicates()
+        U.sort_indices()
+        self.Kp, self.Ki = U.indptr.astype(np.int64), U.indices.astype(np.int64)
+        self.Kx = np.zeros(self.Ki.size)
+        where = {(int(i), int(j)): p for j in range(N)
+                 for p, i in zip(range(self.Kp[j], self.Kp[j + 1]),
+                                 self.Ki[self.Kp[j]:self.Kp[j + 1]], strict=True)}
+
+        def position(i: int, j: int) -> int:
+            a, b = int(self.iperm[i]), int(self.iperm[j])
+            return where[(min(a, b), max(a, b))]
+
+        self.P_pos = np.array([position(i, j) for i, j in zip(P.indices, P_cols, strict=True)],
+                              dtype=np.int64)
+        self.E_pos = np.full(A.nnz, -1, dtype=np.int64)
+        for p in np.flatnonzero(eq[A_rows]):
+            self.E_pos[p] = position(n + int(self.eq_index[A_rows[p]]), int(A_cols[p]))
+        pr, pa, pb, pp = [], [], [], []
+        for r, ids in self._row_pairs:
+            for x in range(ids.size):
+                for y in range(x + 1):
+                    pr.append(r)
+                    pa.append(ids[x])
+                    pb.append(ids[y])
+                    pp.append(position(int(A_cols[ids[x]]), int(A_cols[ids[y]])))
+        self.pair_row, self.pair_a = np.array(pr, np.int64), np.array(pa, np.int64)
+        self.pair_b, self.pair_pos = np.array(pb, np.int64), np.array(pp, np.int64)
+        self.diag_pos = np.array([where[(k, k)] for k in range(N)], dtype=np.int64)
+        k_soc = self.soc_cols.size
+        self.soc_pos = np.zeros((k_soc + 1, k_soc + 1), dtype=np.int64)
+        for a_, i in enumerate(block.tolist()):
+            for b_, j in enumerate(block.tolist()):
+                self.soc_pos[a_, b_] = position(i, j)
+        self.soc_work, self.soc_H = np.zeros((3, k_soc)), np.zeros((k_soc, k_soc))
+        self.sign = np.ones(N)
+        self.sign[self.iperm[n:]] = -1.0
+        # symbolic factorization
+        parent, Lnz = np.empty(N, np.int64), np.empty(N, np.int64)
+        kern.etree(N, self.Kp, self.Ki, parent, Lnz, np.empty(N, np.int64))
+        self.Lp = np.zeros(N + 1, dtype=np.int64)
+        self.Lp[1:] = np.cumsum(Lnz)
+        self.Li = np.empty(int(self.Lp[-1]), dtype=np.int64)
+        row_count = np.empty(N, np.int64)
+        kern.row_patterns(N, self.Kp, self.Ki, parent, self.Lp, self.Li, row_count,
+                          np.empty(N, np.int64), np.empty(N, np.int64))
+        col_of = np.repeat(np.arange(N), Lnz)
+        by_k = np.lexsort((col_of, self.Li))
+        self.rp = np.zeros(N + 1, dtype=np.int64)
+        self.rp[1:] = np.cumsum(row_count)
+        self.rc, self.rpos = col_of[by_k].astype(np.int64), by_k.astype(np.int64)
+        self.Lx, self.D, self.Dinv = np.zeros(self.Li.size), np.zeros(N), np.zeros(N)
+        self.nnz_L = int(self.Li.size)
+        self.P_indptr, self.P_indices = P.indptr.astype(np.int64), P.indices.astype(np.int64)
+        self.A_indptr, self.A_indices = A.indptr.astype(np.int64), A.indices.astype(np.int64)
+        self.Vm, self.Vn, self.Ve = np.zeros((16, m)), np.zeros((2, n)), np.zeros((3, ne))
+        self.b = np.zeros(N)
+        self.hu, self.hl = np.zeros(m, dtype=np.bool_), np.zeros(m, dtype=np.bool_)
+
+    def kernel(self) -> BoundKernel:
+        """:func:`~ltv_mpc.solvers.ipm_kernels.ipm_solve` with this structure bound."""
+        return BoundKernel(kern.ipm_solve, self.n, self.ne, self.P_indptr, self.P_indices,
+                           self.A_indptr, self.A_indices, self.is_eq, self.eq_index, self.Kp,
+                           self.Ki, self.Kx, self.Lp, self.Li, self.Lx, self.D, self.Dinv,
+                           self.rp, self.rc, self.rpos, self.sign, self.iperm, self.P_pos,
+                           self.E_pos, self.pair_row, self.pair_a, self.pair_b, self.pair_pos,
+                           self.diag_pos, self.Vm, self.Vn, self.Ve, self.b, self.hu, self.hl,
+                           self.soc_cols, self.soc_s, self.soc_Lt, self.soc_pos, self.soc_work,
+                           self.soc_H, checked=7)
+
+
+def equality_rows(problem: QPProblem) -> np.ndarray:
+    """The MPC QP's equality rows: the initial state and the dynamics."""
+    lay = problem.layout
+    eq = np.zeros(lay.m, dtype=bool)
+    eq[np.ravel(lay.rows_init)] = True
+    eq[np.ravel(lay.rows_dyn)] = True
+    return eq
+
+
+def _settings(given: Mapping[str, Any], defaults: Mapping[str, Any]) -> dict[str, Any]:
+    out = dict(defaults)
+    for key, value in given.items():
+        if key not in defaults:
+            raise bad_value("solver_settings", key, f"one of {', '.join(defaults)}")
+        out[key] = value
+    for key in ("eps", "delta", "initial_slack", "initial_dual"):
+        if key in out and not (isinstance(out[key], (int, float)) and out[key] > 0):
+            raise bad_value(f"solver_settings[{key!r}]", out[key], "a positive number")
+    for key in ("max_iter", "admm_budget"):
+        if key in out and not (isinstance(out[key], int) and out[key] >= 1):
+            raise bad_value(f"solver_settings[{key!r}]", out[key], "an integer >= 1")
+    return out
+
+
+class InteriorPoint:
+    """The interior point on one QP's pattern: set up once, solve the current values.
+
+    With cutting planes (``problem.terminal_ellipsoid`` set at :meth:`setup`) it takes the
+    terminal ellipsoid exactly, in place of the cut rows: one solve, where the cuts would be
+    added and re-solved.
+
+    Parameters
+    ----------
+    settings
+        :data:`IPM_DEFAULTS` keys.
+    """
+
+    def __init__(self, settings: Mapping[str, Any]) -> None:
+        self.settings = dict(settings)
+        self.structure: KktStructure | None = None
+        self._kernel: BoundKernel | None = None
+        self._y, self._x = np.zeros(0), np.zeros(0)
+        self._l, self._u, self._c = np.zeros(0), np.zeros(0), np.zeros(0)
+        self._exact = False
+
+    def setup(self, problem: QPProblem) -> None:
+        """Build the KKT structure of ``problem``'s pattern."""
+        lay = problem.layout
+        ell = problem.terminal_ellipsoid
+        self._exact = ell is not None and lay.rows_term.size > 0
+        exact = (lay.x_cols[-1], int(lay.s_col), ell.L) if self._exact and ell else None
+        self.structure = KktStructure(lay.P, lay.A, equality_rows(problem), ellipsoid=exact)
+        self._kernel = self.structure.kernel()
+        self._y, self._x = np.zeros(lay.m), np.zeros(lay.n)
+        self._l, self._u = np.zeros(lay.m), np.zeros(lay.m)
+        self._c = np.zeros(lay.nx)
+
+    def solve(self, problem: QPProblem, q: FloatArray, l: FloatArray, u: FloatArray,
+              x0: FloatArray | None, origin: FloatArray | None = None,
+              ) -> tuple[int, int, FloatArray, FloatArray]:
+        """``(status code, iterations, x, y)`` of the QP with ``problem``'s matrices and these
+        vectors (in deviations from ``origin`` when given), from ``x0`` (zeros when ``None``);
+        ``x`` and ``y`` are new arrays."""
+        assert self._kernel is not None, "setup() must be called before solve()"
+        s = self.settings
+        x = self._x
+        if x0 is None:
+            x[:] = 0.0
+        else:
+            x[:] = x0
+        lay = problem.layout
+        ell = problem.terminal_ellipsoid
+        alpha = 0.0
+        if self._exact and ell is not None:
+            self._l[:], self._u[:] = l, u
+            self._l[lay.rows_term], self._u[lay.rows_term] = -OSQP_INFTY, OSQP_INFTY
+            l, u = self._l, self._u
+            self._c[:] = ell.x_bar
+            alpha = float(ell.alpha)
+            if origin is not None:
+                self._c -= origin[lay.x_cols[-1]]
+                alpha += float(origin[lay.s_col])
+        status, iterations = self._kernel(
+            lay.P.data, lay.A.data, q, l, u, x, self._y, int(s["max_iter"]), float(s["eps"]),
+            float(s["delta"]), float(s["initial_slack"]), float(s["initial_dual"]),
+            self._exact, self._c, alpha)
+        return int(status), int(iterations), x.copy(), self._y.copy()
+
+
+class IpmBackend:
+    """The interior point alone (``solver="ipm"``).
+
+    It sees the QP as OSQP does: in absolute coordinates or, with ``problem.shifted``, in
+    deviations from ``problem.origin``. A warm start sets the primal start; the multipliers
+    always start at ``initial_dual``.
+    """
+
+    conic = False
+    warm_startable = False
+
+    def __init__(self, name: str, settings: Mapping[str, Any]) -> None:
+        self.name = name
+        self.settings = _settings(settings, IPM_DEFAULTS)
+        self._ipm = InteriorPoint(self.settings)
+        self._problem: QPProblem | None = None
+        self._q, self._l, self._u = np.zeros(0), np.zeros(0), np.zeros(0)
+        self._scratch, self._origin = np.zeros(0), np.zeros(0)
+        self._x0: FloatArray | None = None
+
+    def setup(self, problem: QPProblem) -> None:
+        """Build the KKT structure and take the current values."""
+        self._problem = problem
+        self._q, self._l, self._u = (np.empty_like(problem.q), np.empty_like(problem.l),
+                                     np.empty_like(problem.u))
+        self._scratch, self._origin = np.empty_like(problem.l), np.zeros_like(problem.q)
+        self._ipm.setup(problem)
+        self.update(problem)
+
+    def update(self, problem: QPProblem) -> None:
+        """Take the current values (the matrices are read at the solve)."""
+        if problem.shifted:
+            self._origin[:] = problem.origin
+            problem.deviation_vectors(OSQP_INFTY, self._q, self._l, self._u, self._scratch)
+        else:
+            self._origin[:] = 0.0
+            self._q[:] = problem.q
+            clip_bounds_into(problem.l, problem.u, OSQP_INFTY, self._l, self._u)
+        problem.P_changed = problem.A_changed = False
+
+    def warm_start(self, x: FloatArray, y: FloatArray | None) -> None:
+        """Start the next solve's primal at ``x`` (absolute)."""
+        self._x0 = np.subtract(x, self._origin)
+
+    def bound_margin(self, scale: float) -> float:
+        """``eps (1 + |scale|)``: the primal residual the stopping test accepts."""
+        return float(self.settings["eps"] * (1.0 + abs(scale)))
+
+    def solve(self) -> SolveResult:
+        """Solve; never raises on a failed solve."""
+        assert self._problem is not None, "setup() must be called before solve()"
+        start = time.perf_counter()
+        code, iterations, x, y = self._ipm.solve(
+            self._problem, self._q, self._l, self._u, self._x0,
+            self._origin if self._problem.shifted else None)
+        self._x0 = None
+        x += self._origin
+        status, raw = _STATUS[code]
+        return SolveResult(status=checked(status, x), x=x, y=y, iterations=iterations,
+                           solve_ms=1e3 * (time.perf_counter() - start), raw_status=raw)
+
+
+class HybridBackend(OsqpBackend):
+    """OSQP up to ``admm_budget`` iterations, then the interior point (``solver="osqp_ipm"``).
+
+    ``settings`` are OSQP's (its ``max_iter``, recorded as ``osqp_max_iter``, bounds the
+    iterations of OSQP continued after a failed interior point; each first OSQP solve stops at
+    ``admm_budget``), the hybrid's ``admm_budget`` and the interior point's under the key
+    ``"ipm"`` (a mapping of :data:`IPM_DEFAULTS` keys). ``iterations`` of a result counts both
+    solvers' iterations; ``ipm_solves`` counts the solves the interior point took over.
+    """
+
+    def __init__(self, name: str, settings: Mapping[str, Any]) -> None:
+        given = dict(settings)
+        ipm = given.pop("ipm", {})
+        if not isinstance(ipm, Mapping):
+            raise bad_value("solver_settings['ipm']", ipm, "a mapping of interior-point settings")
+        own = _settings({k: given.pop(k) for k in list(given) if k in HYBRID_DEFAULTS},
+                        HYBRID_DEFAULTS)
+        osqp_max_iter = given.get("max_iter", DEFAULT_SETTINGS["max_iter"])
+        if isinstance(osqp_max_iter, bool) or not isinstance(osqp_max_iter, int) \
+                or osqp_max_iter < 1:
+            raise bad_value("solver_settings['max_iter']", osqp_max_iter, "an integer >= 1")
+        budget = min(int(own["admm_budget"]), osqp_max_iter)
+        super().__init__(name, {**given, "max_iter": budget})
+        self.settings = {**self.settings, **own, "osqp_max_iter": osqp_max_iter,
+                         "ipm": _settings(ipm, IPM_DEFAULTS)}
+        self._ipm = InteriorPoint(self.settings["ipm"])
+        self.ipm_solves = 0
+
+    def _new_solver(self, problem: QPProblem) -> Any:
+        own = ("ipm", "osqp_max_iter", *HYBRID_DEFAULTS)
+        settings = self.settings
+        self.settings = {k: v for k, v in settings.items() if k not in own}
+        try:
+            return super()._new_solver(problem)
+        finally:
+            self.settings = settings
+
+    def setup(self, problem: QPProblem) -> None:
+        """OSQP's workspace and the interior point's KKT structure."""
+        super().setup(problem)
+        self._ipm.setup(problem)
+
+    def bound_margin(self, scale: float) -> float:
+        """OSQP's (the larger of the two)."""
+        return super().bound_margin(scale)
+
+    def solve(self) -> SolveResult:
+        """OSQP within its budget; the interior point when OSQP stops unsolved; and should
+        the interior point fail too, OSQP on from its own iterate up to ``osqp_max_iter``."""
+        start = time.perf_counter()
+        first = super().solve()
+        if first.status is not SolveStatus.MAX_ITERATIONS or self._problem is None:
+            return first
+        code, iterations, x, y = self._ipm.solve(self._problem, self._q_sent, self._l,
+                                                 self._u, None,
+                                                 self._origin if self._shifted else None)
+        self.ipm_solves += 1
+        status, raw = _STATUS[code]
+        if self._shifted:
+            x += self._origin
+        if not checked(status, x).usable:
+            return self._admm_on(first, iterations, raw, start)
+        self.warm_start(x, y)  # OSQP's next solve starts from the interior point's
+        return SolveResult(status=SolveStatus.SOLVED, x=x, y=y,
+                           iterations=max(first.iterations, 0) + iterations,
+                           solve_ms=1e3 * (time.perf_counter() - start),
+                           raw_status=f"interior point after {first.iterations} ADMM "
+                                      f"iterations: {raw}", solver_ms=first.solver_ms)
+
+    def _admm_on(self, first: SolveResult, ipm_iterations: int, ipm_raw: str,
+                 start: float) -> SolveResult:
+        """OSQP continued warm from its last iterate with the rest of ``osqp_max_iter``."""
+        rest = int(self.settings["osqp_max_iter"]) - max(first.iterations, 0)
+        if rest <= 0:
+            return first
+        self._set_max_iter(rest)
+        try:
+            if first.x is not None:
+                self.warm_start(first.x, first.y)
+            again = super().solve()
+        finally:
+            self._set_max_iter(min(int(self.settings["admm_budget"]),
+                                   int(self.settings["osqp_max_iter"])))
+        return SolveResult(status=again.status, x=again.x, y=again.y,
+                           iterations=max(first.iterations, 0) + ipm_iterations
+                           + max(again.iterations, 0),
+                           solve_ms=1e3 * (time.perf_counter() - start),
+                           raw_status=f"interior point: {ipm_raw}; ADMM on: {again.raw_status}",
+                           solver_ms=first.solver_ms + again.solver_ms)
+
+    def _set_max_iter(self, max_iter: int) -> None:
+        assert self._solver is not None
+        if self._ext is not None:
+            self._solver.settings.max_iter = max_iter
+            self._ext.update_settings(self._solver.settings)
+        else:
+            self._solver.update_settings(max_iter=max_iter)
+
+
+def backend_infos() -> tuple[BackendInfo, ...]:
+    """``ipm`` and ``osqp_ipm``."""
+    return (BackendInfo(name="ipm", factory=lambda n, s: IpmBackend(n, s), module="numba",
+                        extra=None, conic=False, package="numba"),
+            BackendInfo(name="osqp_ipm", factory=lambda n, s: HybridBackend(n, s),
+                        module="osqp", extra="osqp", conic=False))

@@ -1,0 +1,475 @@
+"""Compiled kernels of the interior-point backend (:mod:`ltv_mpc.solvers.ipm_`).
+
+The QP is ``min 1/2 z^T P z + q^T z`` subject to ``E z = b`` (the rows declared equalities) and
+``l <= a_r z <= u`` for every other row ``r`` (either side may be infinite). A Mehrotra
+predictor-corrector primal-dual method solves it; each iteration factors the quasi-definite
+reduced KKT matrix
+
+.. math::
+
+    K = \\begin{bmatrix} P + A_I^T W A_I + \\delta I & E^T \\\\ E & -\\delta I \\end{bmatrix},
+    \\qquad W = \\operatorname{diag}(z_u / t_u + z_l / t_l),
+
+once by an up-looking sparse LDL^T whose pattern and ordering are fixed at set-up, and solves
+with it twice (predictor and corrector). Every kernel is a plain function of arrays, cached on
+disk (``cache=True``).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+#: Bounds at or beyond this magnitude are infinite.
+BIG = 1e20
+
+#: ``ipm_solve`` status codes.
+SOLVED, MAX_ITER, NUMERICAL, BAD_DATA = 1, 0, 2, 3
+
+
+@njit(cache=True)
+def etree(N: int, Kp: Any, Ki: Any, parent: Any, Lnz: Any, work: Any) -> None:
+    """Elimination tree ``parent`` and column counts ``Lnz`` of the upper-triangular CSC
+    pattern ``(Kp, Ki)`` of size ``N`` (QDLDL's ``etree``)."""
+    for i in range(N):
+        work[i] = 0
+        Lnz[i] = 0
+        parent[i] = -1
+    for j in range(N):
+        work[j] = j
+        for p in range(Kp[j], Kp[j + 1]):
+            i = Ki[p]
+            while work[i] != j:
+                if parent[i] == -1:
+                    parent[i] = j
+                Lnz[i] += 1
+                work[i] = j
+                i = parent[i]
+
+
+@njit(cache=True)
+def row_patterns(N: int, Kp: Any, Ki: Any, parent: Any, Lp: Any, Li: Any, rp_count: Any,
+                 mark: Any, stack: Any) -> None:
+    """Row indices ``Li`` of ``L`` (column by column, rows increasing), from the tree.
+
+    Row ``k`` of ``L`` is the union of the tree paths from the entries of column ``k`` of the
+    upper pattern towards ``k``; ``rp_count`` (N,) gets the number of entries of each row.
+    """
+    fill = Lp[:N].copy()
+    for i in range(N):
+        mark[i] = -1
+        rp_count[i] = 0
+    for k in range(N):
+        mark[k] = k
+        for p in range(Kp[k], Kp[k + 1]):
+            i = Ki[p]
+            top = 0
+            while i != -1 and i < k and mark[i] != k:
+                stack[top] = i
+                top += 1
+                mark[i] = k
+                i = parent[i]
+            for t in range(top):
+                c = stack[t]
+                Li[fill[c]] = k
+                fill[c] += 1
+                rp_count[k] += 1
+
+
+@njit(cache=True)
+def factor(N: int, Kp: Any, Ki: Any, Kx: Any, Lp: Any, Li: Any, Lx: Any, D: Any, Dinv: Any,
+           rp: Any, rc: Any, rpos: Any, sign: Any, delta: float, y: Any) -> int:
+    """Numeric LDL^T of the upper-triangular CSC ``(Kp, Ki, Kx)`` on the fixed pattern.
+
+    Row ``k`` of ``L`` has the columns ``rc[rp[k]:rp[k+1]]`` (increasing) stored at
+    ``rpos[...]`` of ``Lx``. A pivot of the wrong sign for its block (``sign``: +1 for a
+    variable, -1 for an equality's multiplier), or smaller than ``delta``, is replaced by
+    ``sign * delta`` (dynamic regularization). Returns the number of pivots replaced.
+    """
+    replaced = 0
+    for k in range(N):
+        d = 0.0
+        for p in range(Kp[k], Kp[k + 1]):
+            i = Ki[p]
+            if i == k:
+                d = Kx[p]
+            else:
+                y[i] = Kx[p]
+        for t in range(rp[k], rp[k + 1]):
+            c = rc[t]
+            yc = y[c]
+            y[c] = 0.0
+            pt = rpos[t]
+            for j in range(Lp[c], pt):
+                y[Li[j]] -= Lx[j] * yc
+            lv = yc * Dinv[c]
+            Lx[pt] = lv
+            d -= yc * lv
+        if d * sign[k] < delta:
+            d = sign[k] * delta
+            replaced += 1
+        D[k] = d
+        Dinv[k] = 1.0 / d
+    return replaced
+
+
+@njit(cache=True)
+def ldl_solve(N: int, Lp: Any, Li: Any, Lx: Any, Dinv: Any, x: Any) -> None:
+    """Overwrite ``x`` with ``(L D L^T)^{-1} x``."""
+    for i in range(N):
+        xi = x[i]
+        for j in range(Lp[i], Lp[i + 1]):
+            x[Li[j]] -= Lx[j] * xi
+    for i in range(N):
+        x[i] *= Dinv[i]
+    for i in range(N - 1, -1, -1):
+        s = x[i]
+        for j in range(Lp[i], Lp[i + 1]):
+            s -= Lx[j] * x[Li[j]]
+        x[i] = s
+
+
+@njit(cache=True)
+def _mul_A(n: int, A_indptr: Any, A_indices: Any, A_data: Any, x: Any, out: Any) -> None:
+    """``out = A x``."""
+    for r in range(out.shape[0]):
+        out[r] = 0.0
+    for j in range(n):
+        xj = x[j]
+        if xj != 0.0:
+            for p in range(A_indptr[j], A_indptr[j + 1]):
+                out[A_indices[p]] += A_data[p] * xj
+
+
+@njit(cache=True)
+def _step_to_boundary(hu: Any, hl: Any, tu: Any, zu: Any, tl: Any, zl: Any, dtu: Any, dzu: Any,
+                      dtl: Any, dzl: Any) -> float:
+    """The largest step in (0, 1] keeping every slack and multiplier non-negative."""
+    alpha = 1.0
+    for r in range(hu.shape[0]):
+        if hu[r]:
+            if dtu[r] < 0.0:
+                alpha = min(alpha, -tu[r] / dtu[r])
+            if dzu[r] < 0.0:
+                alpha = min(alpha, -zu[r] / dzu[r])
+        if hl[r]:
+            if dtl[r] < 0.0:
+                alpha = min(alpha, -tl[r] / dtl[r])
+            if dzl[r] < 0.0:
+                alpha = min(alpha, -zl[r] / dzl[r])
+    return alpha
+
+
+#: Smoothing of the norm in the exact terminal constraint (``sqrt(||w||^2 + eps^2)``: the
+#: constraint is tightened by at most this, in the unit of ``||w||``).
+SOC_EPS = 1e-9
+
+
+@njit(cache=True)
+def _soc_value(x: Any, cols: Any, s_col: int, Lt: Any, c: Any, alpha: float, w: Any) -> float:
+    """``g(x)`` of the exact terminal constraint; leaves ``w = Lt (x[cols] - c)``."""
+    k = cols.shape[0]
+    ww = 0.0
+    for a in range(k):
+        acc = 0.0
+        for b_ in range(k):
+            acc += Lt[a, b_] * (x[cols[b_]] - c[b_])
+        w[a] = acc
+        ww += acc * acc
+    g = np.sqrt(ww + SOC_EPS * SOC_EPS) - alpha
+    if s_col >= 0:
+        g -= x[s_col]
+    return g
+
+
+@njit(cache=True)
+def _soc_gradient(w: Any, Lt: Any, gw: Any) -> float:
+    """``gw = Lt^T w / rho`` (the gradient on ``x[cols]``); returns ``rho``."""
+    k = w.shape[0]
+    ww = 0.0
+    for a in range(k):
+        ww += w[a] * w[a]
+    rho = np.sqrt(ww + SOC_EPS * SOC_EPS)
+    for b_ in range(k):
+        acc = 0.0
+        for a in range(k):
+            acc += Lt[a, b_] * w[a]
+        gw[b_] = acc / rho
+    return rho
+
+
+@njit(cache=True)
+def _soc_hessian(w: Any, rho: float, Lt: Any, tmp: Any, H: Any) -> None:
+    """``H = Lt^T (I / rho - w w^T / rho^3) Lt`` (the Hessian of ``g`` on ``x[cols]``)."""
+    k = w.shape[0]
+    for b_ in range(k):
+        acc = 0.0
+        for a in range(k):
+            acc += w[a] * Lt[a, b_]
+        tmp[b_] = acc  # (Lt^T w)_b
+    for a in range(k):
+        for c in range(k):
+            acc = 0.0
+            for r in range(k):
+                acc += Lt[r, a] * Lt[r, c]
+            H[a, c] = acc / rho - tmp[a] * tmp[c] / rho**3
+
+
+@njit(cache=True)
+def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: Any,
+              max_iter: int, eps: float, delta: float, t0: float, z0: float,
+              soc_on: bool, soc_c: Any, soc_alpha: float,
+              n: int, ne: int, P_indptr: Any, P_indices: Any, A_indptr: Any, A_indices: Any,
+              is_eq: Any, eq_index: Any, Kp: Any, Ki: Any, Kx: Any, Lp: Any, Li: Any, Lx: Any,
+              D: Any, Dinv: Any, rp: Any, rc: Any, rpos: Any, sign: Any, iperm: Any,
+              P_pos: Any, E_pos: Any, pair_row: Any, pair_a: Any, pair_b: Any, pair_pos: Any,
+              diag_pos: Any, Vm: Any, Vn: Any, Ve: Any, b: Any, hu: Any, hl: Any,
+              soc_cols: Any, soc_s: int, soc_Lt: Any, soc_pos: Any, soc_work: Any,
+              soc_H: Any) -> tuple[int, int]:
+    """Solve the QP from the primal start ``x`` (overwritten with the solution).
+
+    ``y_out`` (m,) gets the multipliers of the rows of ``A`` in OSQP's sign convention
+    (positive on an active upper bound). The iteration stops when the dual residual is at most
+    ``eps (1 + ||q||_inf)``, the primal residual at most ``eps (1 + ||b||_inf)`` and the mean
+    complementarity at most ``eps``. The slacks start at ``max(their value at x, t0)`` and the
+    multipliers at ``z0``. ``Vm`` (16, m), ``Vn`` (2, n), ``Ve`` (3, ne) and ``b`` (n + ne) are
+    scratch. Returns ``(status, iterations)``, ``status`` one of :data:`SOLVED`,
+    :data:`MAX_ITER`, :data:`NUMERICAL`, :data:`BAD_DATA`.
+
+    With ``soc_on`` one convex constraint more, the terminal ellipsoid taken exactly:
+    ``g(x) = sqrt(||w||^2 + SOC_EPS^2) - soc_alpha - x[soc_s] <= 0`` with
+    ``w = soc_Lt (x[soc_cols] - soc_c)`` (no slack term when ``soc_s < 0``), by its own slack
+    and multiplier; ``soc_pos`` (k, k) holds the positions in ``Kx`` of the block of
+    ``soc_cols`` and ``soc_s`` (k = len(soc_cols) + 1), ``soc_work`` (3, nx) and ``soc_H``
+    (nx, nx) are scratch. Its multiplier is not returned (``y_out`` covers the rows of ``A``).
+    """
+    m = l.shape[0]
+    N = n + ne
+    ax, tu, zu, tl, zl, W = Vm[0], Vm[1], Vm[2], Vm[3], Vm[4], Vm[5]
+    rpu, rpl, rcu, rcl, v = Vm[6], Vm[7], Vm[8], Vm[9], Vm[10]
+    dtu, dzu, dtl, dzl, adx = Vm[11], Vm[12], Vm[13], Vm[14], Vm[15]
+    rd, dx = Vn[0], Vn[1]
+    y, re, dy = Ve[0], Ve[1], Ve[2]
+    for r in range(m):
+        if l[r] > u[r] or l[r] != l[r] or u[r] != u[r]:
+            return BAD_DATA, 0
+        hu[r] = (not is_eq[r]) and u[r] < BIG
+        hl[r] = (not is_eq[r]) and l[r] > -BIG
+    _mul_A(n, A_indptr, A_indices, A_data, x, ax)
+    nc = 0
+    for r in range(m):
+        tu[r] = zu[r] = tl[r] = zl[r] = 0.0
+        dtu[r] = dzu[r] = dtl[r] = dzl[r] = 0.0
+        if hu[r]:
+            tu[r] = max(u[r] - ax[r], t0)
+            zu[r] = z0
+            nc += 1
+        if hl[r]:
+            tl[r] = max(ax[r] - l[r], t0)
+            zl[r] = z0
+            nc += 1
+    for e in range(ne):
+        y[e] = 0.0
+    k_soc = soc_cols.shape[0]
+    sw, sgw, stmp = soc_work[0], soc_work[1], soc_work[2]
+    tc = lc = dtc = dlc = rpc = rcc = 0.0
+    rho = 1.0
+    if soc_on:
+        tc = max(-_soc_value(x, soc_cols, soc_s, soc_Lt, soc_c, soc_alpha, sw), t0)
+        lc = z0
+        nc += 1
+    q_norm = 0.0
+    for j in range(n):
+        q_norm = max(q_norm, abs(q[j]))
+    b_norm = 0.0
+    for r in range(m):
+        if is_eq[r]:
+            b_norm = max(b_norm, abs(l[r]))
+        else:
+            if hu[r]:
+                b_norm = max(b_norm, abs(u[r]))
+            if hl[r]:
+                b_norm = max(b_norm, abs(l[r]))
+    status = MAX_ITER
+    it = 0
+    while True:
+        # residuals: rd = P x + q + A^T y, the primal ones, the mean complementarity
+        for j in range(n):
+            rd[j] = q[j]
+        for j in range(n):
+            xj = x[j]
+            for p in range(P_indptr[j], P_indptr[j + 1]):
+                i = P_indices[p]
+                rd[i] += P_data[p] * xj
+                if i != j:
+                    rd[j] += P_data[p] * x[i]
+        for r in range(m):
+            v[r] = y[eq_index[r]] if is_eq[r] else zu[r] - zl[r]
+        for j in range(n):
+            s = 0.0
+            for p in range(A_indptr[j], A_indptr[j + 1]):
+                s += A_data[p] * v[A_indices[p]]
+            rd[j] += s
+        if soc_on:
+            g = _soc_value(x, soc_cols, soc_s, soc_Lt, soc_c, soc_alpha, sw)
+            rho = _soc_gradient(sw, soc_Lt, sgw)
+            for a in range(k_soc):
+                rd[soc_cols[a]] += lc * sgw[a]
+            if soc_s >= 0:
+                rd[soc_s] -= lc
+            rpc = -g - tc
+        res_d = 0.0
+        for j in range(n):
+            res_d = max(res_d, abs(rd[j]))
+        res_p = 0.0
+        mu = 0.0
+        for r in range(m):
+            if is_eq[r]:
+                re[eq_index[r]] = ax[r] - l[r]
+                res_p = max(res_p, abs(ax[r] - l[r]))
+                continue
+            if hu[r]:
+                rpu[r] = u[r] - ax[r] - tu[r]
+                res_p = max(res_p, abs(rpu[r]))
+                mu += tu[r] * zu[r]
+            if hl[r]:
+                rpl[r] = ax[r] - l[r] - tl[r]
+                res_p = max(res_p, abs(rpl[r]))
+                mu += tl[r] * zl[r]
+        if soc_on:
+            res_p = max(res_p, abs(rpc))
+            mu += tc * lc
+        mu /= max(nc, 1)
+        if not (res_d == res_d and res_p == res_p and mu == mu):
+            status = NUMERICAL
+            break
+        if res_d <= eps * (1.0 + q_norm) and res_p <= eps * (1.0 + b_norm) and mu <= eps:
+            status = SOLVED
+            break
+        if it >= max_iter:
+            break
+        it += 1
+        # the reduced KKT matrix at the current weights, factored once
+        for r in range(m):
+            w = 0.0
+            if hu[r]:
+                w += zu[r] / tu[r]
+            if hl[r]:
+                w += zl[r] / tl[r]
+            W[r] = w
+        for k in range(Kx.shape[0]):
+            Kx[k] = 0.0
+        for p in range(P_pos.shape[0]):
+            Kx[P_pos[p]] += P_data[p]
+        for k in range(pair_pos.shape[0]):
+            Kx[pair_pos[k]] += W[pair_row[k]] * A_data[pair_a[k]] * A_data[pair_b[k]]
+        for p in range(E_pos.shape[0]):
+            if E_pos[p] >= 0:
+                Kx[E_pos[p]] += A_data[p]
+        for k in range(N):
+            Kx[diag_pos[k]] += sign[k] * delta
+        if soc_on:
+            # lc * Hessian of g on the terminal state, plus (lc / tc) grad g grad g^T
+            _soc_hessian(sw, rho, soc_Lt, stmp, soc_H)
+            ratio = lc / tc
+            for a in range(k_soc):
+                for c in range(a, k_soc):
+                    Kx[soc_pos[a, c]] += lc * soc_H[a, c] + ratio * sgw[a] * sgw[c]
+                if soc_s >= 0:
+                    Kx[soc_pos[a, k_soc]] -= ratio * sgw[a]
+            if soc_s >= 0:
+                Kx[soc_pos[k_soc, k_soc]] += ratio
+        for k in range(N):
+            b[k] = 0.0
+        factor(N, Kp, Ki, Kx, Lp, Li, Lx, D, Dinv, rp, rc, rpos, sign, 1e-3 * delta, b)
+        # predictor (sigma = 0), then the corrector with Mehrotra's centring and second order
+        sigma_mu = 0.0
+        alpha = 1.0
+        for phase in range(2):
+            for r in range(m):
+                if is_eq[r]:
+                    v[r] = 0.0
+                    continue
+                if phase == 0:
+                    rcu[r] = -tu[r] * zu[r]
+                    rcl[r] = -tl[r] * zl[r]
+                else:
+                    rcu[r] = sigma_mu - tu[r] * zu[r] - dtu[r] * dzu[r]
+                    rcl[r] = sigma_mu - tl[r] * zl[r] - dtl[r] * dzl[r]
+                vv = 0.0
+                if hu[r]:
+                    vv += (rcu[r] - zu[r] * rpu[r]) / tu[r]
+                if hl[r]:
+                    vv -= (rcl[r] - zl[r] * rpl[r]) / tl[r]
+                v[r] = vv
+            for j in range(n):
+                s = rd[j]
+                for p in range(A_indptr[j], A_indptr[j + 1]):
+                    s += A_data[p] * v[A_indices[p]]
+                b[iperm[j]] = -s
+            if soc_on:
+                rcc = -tc * lc if phase == 0 else sigma_mu - tc * lc - dtc * dlc
+                vc = (rcc - lc * rpc) / tc
+                for a in range(k_soc):
+                    b[iperm[soc_cols[a]]] -= sgw[a] * vc
+                if soc_s >= 0:
+                    b[iperm[soc_s]] += vc
+            for e in range(ne):
+                b[iperm[n + e]] = -re[e]
+            ldl_solve(N, Lp, Li, Lx, Dinv, b)
+            for j in range(n):
+                dx[j] = b[iperm[j]]
+            for e in range(ne):
+                dy[e] = b[iperm[n + e]]
+            _mul_A(n, A_indptr, A_indices, A_data, dx, adx)
+            for r in range(m):
+                if hu[r]:
+                    dtu[r] = rpu[r] - adx[r]
+                    dzu[r] = (rcu[r] - zu[r] * dtu[r]) / tu[r]
+                if hl[r]:
+                    dtl[r] = rpl[r] + adx[r]
+                    dzl[r] = (rcl[r] - zl[r] * dtl[r]) / tl[r]
+            alpha = _step_to_boundary(hu, hl, tu, zu, tl, zl, dtu, dzu, dtl, dzl)
+            if soc_on:
+                gdx = 0.0
+                for a in range(k_soc):
+                    gdx += sgw[a] * dx[soc_cols[a]]
+                if soc_s >= 0:
+                    gdx -= dx[soc_s]
+                dtc = rpc - gdx
+                dlc = (rcc - lc * dtc) / tc
+                if dtc < 0.0:
+                    alpha = min(alpha, -tc / dtc)
+                if dlc < 0.0:
+                    alpha = min(alpha, -lc / dlc)
+            if phase == 0:
+                mu_aff = 0.0
+                for r in range(m):
+                    if hu[r]:
+                        mu_aff += (tu[r] + alpha * dtu[r]) * (zu[r] + alpha * dzu[r])
+                    if hl[r]:
+                        mu_aff += (tl[r] + alpha * dtl[r]) * (zl[r] + alpha * dzl[r])
+                if soc_on:
+                    mu_aff += (tc + alpha * dtc) * (lc + alpha * dlc)
+                mu_aff /= max(nc, 1)
+                sigma_mu = (mu_aff / mu) ** 3 * mu if mu > 0.0 else 0.0
+        alpha = min(0.99 * alpha, 1.0)
+        for j in range(n):
+            x[j] += alpha * dx[j]
+        for e in range(ne):
+            y[e] += alpha * dy[e]
+        tc += alpha * dtc
+        lc += alpha * dlc
+        for r in range(m):
+            ax[r] += alpha * adx[r]
+            if hu[r]:
+                tu[r] += alpha * dtu[r]
+                zu[r] += alpha * dzu[r]
+            if hl[r]:
+                tl[r] += alpha * dtl[r]
+                zl[r] += alpha * dzl[r]
+    for r in range(m):
+        y_out[r] = y[eq_index[r]] if is_eq[r] else zu[r] - zl[r]
+    return status, it

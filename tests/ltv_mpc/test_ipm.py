@@ -1,0 +1,229 @@
+"""The interior point (``ipm``) and the ADMM-then-interior-point hybrid (``osqp_ipm``).
+
+The interior point is checked against the optimality conditions and against Clarabel on random
+convex QPs and on the MPC's own QP; the hybrid against OSQP where OSQP meets its budget.
+"""
+
+from __future__ import annotations
+
+import clarabel
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from ltv_mpc import MPC, ConfigError, SolveStatus
+from ltv_mpc.solvers import ipm_kernels as kern
+from ltv_mpc.solvers.ipm_ import HybridBackend, KktStructure, minimum_degree
+
+THETA = np.array([-0.67, -0.33, 0.0])
+X0 = np.array([4.0, 2.0, 5.0, 0, 0, 0, 0, 0, 0])
+
+
+def random_qp(rng, n=30, m_eq=8, m_in=40):
+    """A strictly convex QP with equalities and two-sided, one-sided and free-sided rows,
+    feasible by construction (the bounds hold at a random point)."""
+    M = rng.standard_normal((n, n))
+    P = sp.csc_matrix(np.triu(M @ M.T / n + 0.1 * np.eye(n)))
+    E = sp.random(m_eq, n, density=0.3, random_state=rng) + sp.eye(m_eq, n)
+    G = sp.random(m_in, n, density=0.2, random_state=rng) + sp.eye(m_in, n)
+    A = sp.vstack([E, G]).tocsc()
+    z = rng.standard_normal(n)
+    az = A @ z
+    lo = np.concatenate([az[:m_eq], az[m_eq:] - rng.uniform(0.0, 1.0, m_in)])
+    hi = np.concatenate([az[:m_eq], az[m_eq:] + rng.uniform(0.0, 1.0, m_in)])
+    lo[m_eq::3] = -np.inf  # some rows bounded above only
+    hi[m_eq + 1::3] = np.inf  # some below only
+    q = 5.0 * rng.standard_normal(n)  # pushes the optimum onto the bounds
+    eq = np.zeros(m_eq + m_in, dtype=bool)
+    eq[:m_eq] = True
+    return P, q, A, lo, hi, eq
+
+
+def solve_structure(P, q, A, lo, hi, eq, eps=1e-8, max_iter=60):
+    s = KktStructure(P, A, eq)
+    x, y = np.zeros(P.shape[0]), np.zeros(A.shape[0])
+    status, it = s.kernel()(P.data, A.data, q, np.maximum(lo, -1e30), np.minimum(hi, 1e30), x,
+                            y, max_iter, eps, 1e-9, 1.0, 10.0, False, np.zeros(0), 0.0)
+    return status, it, x, y
+
+
+def clarabel_objective(P, q, A, lo, hi, eq):
+    """The optimal value by Clarabel: the equalities as a zero cone, the finite sides as
+    non-negative cones."""
+    Aeq, Ain = A[eq], A[~eq]
+    up, dn = np.isfinite(hi[~eq]), np.isfinite(lo[~eq])
+    Ac = sp.vstack([Aeq, Ain[up], -Ain[dn]]).tocsc()
+    b = np.concatenate([lo[eq], hi[~eq][up], -lo[~eq][dn]])
+    cones = [clarabel.ZeroConeT(int(eq.sum())), clarabel.NonnegativeConeT(int(up.sum() + dn.sum()))]
+    settings = clarabel.DefaultSettings()
+    settings.verbose = False
+    sol = clarabel.DefaultSolver(sp.csc_matrix(P), q, Ac, b, cones, settings).solve()
+    return sol.obj_val
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_interior_point_meets_the_optimality_conditions_of_random_qps(seed):
+    rng = np.random.default_rng(seed)
+    P, q, A, lo, hi, eq = random_qp(rng)
+    status, _, x, y = solve_structure(P, q, A, lo, hi, eq)
+    assert status == kern.SOLVED
+    Pf = (P + P.T - sp.diags(P.diagonal())).toarray()
+    ax = A @ x
+    # primal feasibility, stationarity, dual signs (OSQP's convention) and complementarity
+    assert np.all(ax >= lo - 1e-7) and np.all(ax <= hi + 1e-7)
+    assert np.max(np.abs(Pf @ x + q + A.T @ y)) < 1e-6 * (1 + np.max(np.abs(q)))
+    assert np.all(y[~eq][~np.isfinite(hi[~eq])] <= 1e-7)  # no upper bound: y <= 0
+    assert np.all(y[~eq][~np.isfinite(lo[~eq])] >= -1e-7)
+    gap_u = np.where(y > 0, y * (hi - ax), 0.0)
+    gap_l = np.where(y < 0, -y * (ax - lo), 0.0)
+    assert np.max(gap_u[~eq]) < 1e-6 and np.max(gap_l[~eq]) < 1e-6
+    assert 0.5 * x @ Pf @ x + q @ x == pytest.approx(
+        clarabel_objective(P, q, A, lo, hi, eq), rel=1e-6, abs=1e-6)
+
+
+def test_infeasible_and_bad_data_are_statuses():
+    rng = np.random.default_rng(0)
+    P, q, A, lo, hi, eq = random_qp(rng)
+    # rows 8 and 9 (inequalities) made contradictory: a_8 = e_8 + ..., so ask a_8 x >= 1e3
+    lo2, hi2 = lo.copy(), hi.copy()
+    lo2[eq.sum():] = np.where(np.isfinite(lo2[eq.sum():]), lo2[eq.sum():], -1e30)
+    A2 = sp.vstack([A, A[[9]], -A[[9]]]).tocsc()
+    lo3 = np.concatenate([lo2, [1e3, 1e3]])  # a x >= 1e3 and -a x >= 1e3: infeasible
+    hi3 = np.concatenate([hi2, [np.inf, np.inf]])
+    eq3 = np.concatenate([eq, [False, False]])
+    status, it, _, _ = solve_structure(P, q, A2, lo3, hi3, eq3, max_iter=40)
+    assert status != kern.SOLVED and it <= 40
+    lo4 = lo.copy()
+    lo4[-1] = hi[-1] + 1.0 if np.isfinite(hi[-1]) else 1.0
+    hi4 = hi.copy()
+    hi4[-1] = lo4[-1] - 2.0
+    assert solve_structure(P, q, A, lo4, hi4, eq)[0] == kern.BAD_DATA
+
+
+def test_minimum_degree_orders_every_node_once_and_fills_less_than_the_natural_order():
+    rng = np.random.default_rng(1)
+    P, _, A, _, _, eq = random_qp(rng, n=60, m_eq=20, m_in=60)
+    s = KktStructure(P, A, eq)
+    assert sorted(s.iperm.tolist()) == list(range(s.n + s.ne))
+    # a path graph eliminated from its ends: no fill at all
+    path = [set() for _ in range(6)]
+    for i in range(5):
+        path[i].add(i + 1)
+        path[i + 1].add(i)
+    order = minimum_degree(path)
+    assert order[0] in (0, 5) and sorted(order.tolist()) == list(range(6))
+
+
+def mpc(quad_setup, solver, **kwargs):
+    model, Q, R, ing = quad_setup
+    return MPC(model, horizon=3.0, dt=0.1, Q=Q, R=R, solver=solver, **ing, **kwargs)
+
+
+def closed_loop(controller, steps=25):
+    x, plans = X0.copy(), []
+    for _ in range(steps):
+        plan = controller.solve(x, THETA)
+        plans.append(plan)
+        x = np.asarray(plan.states)[1]
+    return x, plans
+
+
+@pytest.mark.parametrize("terminal", ["ellipsoid", "polytope"])
+def test_ipm_plans_match_clarabel_on_the_mpc_qp(quad_setup, terminal):
+    # the same QP (cuts or polytope, polygons for the norms): Clarabel as a pure QP solver
+    a = mpc(quad_setup, "ipm", terminal=terminal).solve(X0, THETA)
+    b = mpc(quad_setup, "clarabel_qp", terminal=terminal).solve(X0, THETA)
+    assert a.status is SolveStatus.SOLVED
+    assert np.max(np.abs(np.asarray(a.inputs) - np.asarray(b.inputs))) < 2e-3
+    x, plans = closed_loop(mpc(quad_setup, "ipm", terminal=terminal))
+    assert all(p.status is SolveStatus.SOLVED for p in plans)
+    assert not any(p.fallback for p in plans)
+    reference, _ = closed_loop(mpc(quad_setup, "clarabel_qp", terminal=terminal))
+    assert np.linalg.norm(x[:3] - X0[:3]) > 3.0  # it moved towards theta ...
+    assert np.max(np.abs(x - reference)) < 1e-3  # ... as the same QPs solved by Clarabel
+
+
+def test_hybrid_is_osqp_while_osqp_meets_its_budget(quad_setup):
+    plain = mpc(quad_setup, "osqp", solver_settings={"max_iter": 4000})
+    hybrid = mpc(quad_setup, "osqp_ipm", solver_settings={"admm_budget": 4000})
+    for _ in range(3):
+        a, b = plain.solve(X0, THETA), hybrid.solve(X0, THETA)
+        assert np.array_equal(np.asarray(a.inputs), np.asarray(b.inputs))
+        assert a.iterations == b.iterations
+
+
+def test_hybrid_hands_an_unsolved_qp_to_the_interior_point(quad_setup):
+    hybrid = mpc(quad_setup, "osqp_ipm", solver_settings={"admm_budget": 1})
+    exact = mpc(quad_setup, "clarabel_qp")
+    a, b = hybrid.solve(X0, THETA), exact.solve(X0, THETA)
+    backend = hybrid.backend
+    assert isinstance(backend, HybridBackend) and backend.ipm_solves >= 1
+    assert a.status is SolveStatus.SOLVED
+    assert np.max(np.abs(np.asarray(a.inputs) - np.asarray(b.inputs))) < 2e-3
+
+
+def test_hybrid_goes_on_with_admm_when_the_interior_point_fails(quad_setup):
+    hybrid = mpc(quad_setup, "osqp_ipm",
+                 solver_settings={"admm_budget": 1, "ipm": {"max_iter": 1}})
+    plan = hybrid.solve(X0, THETA)
+    assert plan.status is SolveStatus.SOLVED and plan.iterations > 2
+    assert hybrid.backend.ipm_solves >= 1
+
+
+@pytest.mark.parametrize(("settings", "field"), [
+    ({"admm_budget": 0}, "admm_budget"), ({"ipm": {"eps": -1}}, "eps"),
+    ({"ipm": {"tolerance": 1}}, "solver_settings"), ({"ipm": 3}, "ipm")])
+def test_bad_settings_are_one_line_errors(quad_setup, settings, field):
+    with pytest.raises(ConfigError) as err:
+        mpc(quad_setup, "osqp_ipm", solver_settings=settings)
+    assert field in str(err.value) and "\n" not in str(err.value)
+
+
+@pytest.mark.slow
+def test_wind_lands_with_the_hybrid_on_the_inner_polytope():
+    """The real-time configuration of docs/tuning.md ("Cutting the tail") on the paper's
+    ``wind``: it lands after rendezvous, with the theta updates of OSQP's run within 2."""
+    from sim.runner import run_scenario
+    from sim.scenario import builtin
+
+    s = run_scenario(builtin("wind"), solver="osqp_ipm", terminal="polytope").summary
+    assert s["landed"] and s["rendezvous"] and s["rendezvous_time"] <= s["touchdown_time"]
+    assert abs(s["theta_updates"] - 22) <= 2  # tests/sim/test_paper_regression.py: 22
+    assert s["agents"][0]["fallback_steps"] == 0
+
+
+IPM_PROBE = """
+import json
+import numpy as np, scipy.sparse as sp
+from ltv_mpc.solvers import ipm_kernels as kern
+from ltv_mpc.solvers.ipm_ import KktStructure
+P = sp.csc_matrix(np.eye(2)); A = sp.csc_matrix(np.array([[1.0, 1.0], [1.0, 0.0]]))
+s = KktStructure(P, A, np.array([True, False]))
+x, y = np.zeros(2), np.zeros(2)
+status, _ = s.kernel()(P.data, A.data, np.zeros(2), np.array([1.0, -1e30]),
+                       np.array([1.0, 0.2]), x, y, 50, 1e-9, 1e-9, 1.0, 10.0,
+                       False, np.zeros(0), 0.0)
+names = ("ipm_solve", "etree", "row_patterns")  # called from Python (the rest inside)
+stats = [getattr(kern, n).stats for n in names]
+print(json.dumps({"status": int(status), "x": x.tolist(),
+                  "hits": sum(sum(st.cache_hits.values()) for st in stats),
+                  "misses": sum(sum(st.cache_misses.values()) for st in stats)}))
+"""
+
+
+def test_the_interior_point_compiles_once_and_the_next_process_loads_it(tmp_path):
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    env.pop("NUMBA_DISABLE_JIT", None)
+    runs = [json.loads(subprocess.run([sys.executable, "-c", IPM_PROBE], env=env,
+                                      capture_output=True, text=True, check=True).stdout)
+            for _ in range(2)]
+    # min x1^2 + x2^2 / 2 with x1 + x2 = 1, x1 <= 0.2: x = (0.2, 0.8)
+    assert runs[0]["status"] == kern.SOLVED
+    np.testing.assert_allclose(runs[0]["x"], [0.2, 0.8], atol=1e-7)
+    assert runs[0]["misses"] > 0
+    assert runs[1]["misses"] == 0 and runs[1]["hits"] == 3 and runs[1]["x"] == runs[0]["x"]
