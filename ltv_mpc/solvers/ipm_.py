@@ -17,8 +17,9 @@ planes or as the inner polytope (``terminal="polytope"``, no re-solves).
 
 from __future__ import annotations
 
-import heapq
+import hashlib
 import time
+from collections import OrderedDict
 from collections.abc import Mapping
 from typing import Any
 
@@ -49,38 +50,19 @@ _STATUS = {kern.SOLVED: (SolveStatus.SOLVED, "solved"),
            kern.BAD_DATA: (SolveStatus.FAILED, "bad data: some l > u or NaN bound")}
 
 
-def minimum_degree(adjacency: list[set[int]]) -> np.ndarray:
-    """An elimination order of the graph by minimum degree (exact degrees, lazy heap).
-
-    Parameters
-    ----------
-    adjacency
-        ``adjacency[i]``: the neighbours of node ``i`` (symmetric, no self loops); consumed.
+def minimum_degree(N: int, I: np.ndarray, J: np.ndarray) -> np.ndarray:
+    """An elimination order of the graph with the edges ``(I[e], J[e])`` (either direction,
+    self loops and repeats ignored) by minimum degree (exact degrees, ties to the lowest index).
 
     Returns
     -------
     ndarray
         The nodes in elimination order, shape (N,).
     """
-    N = len(adjacency)
-    heap = [(len(nb), i) for i, nb in enumerate(adjacency)]
-    heapq.heapify(heap)
-    done = np.zeros(N, dtype=bool)
-    order: list[int] = []
-    while heap:
-        degree, v = heapq.heappop(heap)
-        if done[v] or degree != len(adjacency[v]):
-            continue
-        done[v] = True
-        order.append(v)
-        nb = adjacency[v]
-        for w in nb:
-            adjacency[w] |= nb
-            adjacency[w].discard(w)
-            adjacency[w].discard(v)
-            heapq.heappush(heap, (len(adjacency[w]), w))
-        adjacency[v] = set()
-    return np.asarray(order, dtype=np.int64)
+    order = np.empty(N, dtype=np.int64)
+    kern.minimum_degree_order(N, np.ascontiguousarray(I, dtype=np.int64),
+                              np.ascontiguousarray(J, dtype=np.int64), order)
+    return order
 
 
 class KktStructure:
@@ -108,6 +90,37 @@ class KktStructure:
         pattern. ``None``: none.
     """
 
+    # the symbolic part (shared by every structure of the pattern, see _symbolic)
+    n: int
+    m: int
+    ne: int
+    nnz_L: int
+    soc_s: int
+    eq_index: np.ndarray
+    is_eq: np.ndarray
+    iperm: np.ndarray
+    Kp: np.ndarray
+    Ki: np.ndarray
+    P_pos: np.ndarray
+    E_pos: np.ndarray
+    pair_row: np.ndarray
+    pair_a: np.ndarray
+    pair_b: np.ndarray
+    pair_pos: np.ndarray
+    diag_pos: np.ndarray
+    soc_cols: np.ndarray
+    soc_pos: np.ndarray
+    sign: np.ndarray
+    Lp: np.ndarray
+    Li: np.ndarray
+    rp: np.ndarray
+    rc: np.ndarray
+    rpos: np.ndarray
+    P_indptr: np.ndarray
+    P_indices: np.ndarray
+    A_indptr: np.ndarray
+    A_indices: np.ndarray
+
     def __init__(self, P: sp.csc_matrix, A: sp.csc_matrix, equality: np.ndarray,
                  ellipsoid: tuple[np.ndarray, int, FloatArray] | None = None) -> None:
         P, A = sp.csc_matrix(P), sp.csc_matrix(A)
@@ -116,116 +129,29 @@ class KktStructure:
         if A.shape[1] != n or eq.shape != (m,):
             raise ConfigError(f"KKT: P {P.shape}, A {A.shape}, equality {eq.shape}: "
                               "expected (n, n), (m, n), (m,)")
-        self.n, self.m = n, m
-        eq_rows = np.flatnonzero(eq)
-        ne = self.ne = int(eq_rows.size)
-        N = n + ne
-        self.eq_index = np.zeros(m, dtype=np.int64)
-        self.eq_index[eq_rows] = np.arange(ne)
-        self.is_eq = eq.copy()
-        P_cols = np.repeat(np.arange(n), np.diff(P.indptr))
-        A_cols = np.repeat(np.arange(n), np.diff(A.indptr))
-        A_rows = A.indices.astype(np.int64)
-        by_row = np.lexsort((A_cols, A_rows))  # CSC entries ordered by (row, column)
-        row_ptr = np.zeros(m + 1, dtype=np.int64)
-        row_ptr[1:] = np.cumsum(np.bincount(A_rows, minlength=m))
-        # every entry (i, j) of K that can be non-zero, in KKT numbering (variables, then
-        # the equalities' multipliers)
-        pairs: list[tuple[np.ndarray, np.ndarray]] = [(P.indices, P_cols),
-                                                      (np.arange(N), np.arange(N))]
-        if ellipsoid is not None:
-            cols, s_col, L = ellipsoid
-            block = np.concatenate([np.asarray(cols, np.int64),
-                                    [int(s_col)] if s_col >= 0 else []]).astype(np.int64)
-            a, b = np.meshgrid(block, block, indexing="ij")
-            pairs.append((a.ravel(), b.ravel()))
-            self.soc_cols = np.ascontiguousarray(cols, dtype=np.int64)
-            self.soc_s = int(s_col)
-            self.soc_Lt = np.ascontiguousarray(np.asarray(L, dtype=float).T)
+        cols = np.zeros(0, np.int64) if ellipsoid is None else np.asarray(ellipsoid[0], np.int64)
+        s_col = -1 if ellipsoid is None else int(ellipsoid[1])
+        key = _digest(P, A, eq, cols, s_col)
+        symbolic = _SYMBOLIC.get(key)
+        if symbolic is None:
+            symbolic = _symbolic(P, A, eq, cols, s_col)
+            _SYMBOLIC[key] = symbolic
+            while len(_SYMBOLIC) > _SYMBOLIC_MAX:
+                _SYMBOLIC.popitem(last=False)
         else:
-            block = np.zeros(0, np.int64)
-            self.soc_cols, self.soc_s = np.zeros(0, np.int64), -1
-            self.soc_Lt = np.zeros((0, 0))
-        self._row_pairs: list[tuple[int, np.ndarray]] = []
-        for r in range(m):
-            ids = by_row[row_ptr[r]:row_ptr[r + 1]]
-            cols = A_cols[ids]
-            if eq[r]:
-                pairs.append((np.full(cols.size, n + self.eq_index[r]), cols))
-            else:
-                a, b = np.meshgrid(cols, cols, indexing="ij")
-                pairs.append((a.ravel(), b.ravel()))
-                self._row_pairs.append((r, ids))
-        I = np.concatenate([p[0] for p in pairs]).astype(np.int64)
-        J = np.concatenate([p[1] for p in pairs]).astype(np.int64)
-        adjacency: list[set[int]] = [set() for _ in range(N)]
-        for i, j in zip(I.tolist(), J.tolist(), strict=True):
-            if i != j:
-                adjacency[i].add(j)
-                adjacency[j].add(i)
-        perm = minimum_degree(adjacency)
-        self.iperm = np.empty(N, dtype=np.int64)
-        self.iperm[perm] = np.arange(N)
-        pi, pj = self.iperm[I], self.iperm[J]
-        lo, hi = np.minimum(pi, pj), np.maximum(pi, pj)
-        U = sp.csc_matrix((np.ones(lo.size), (lo, hi)), shape=(N, N))
-        U.sum_duplicates()
-        U.sort_indices()
-        self.Kp, self.Ki = U.indptr.astype(np.int64), U.indices.astype(np.int64)
+            _SYMBOLIC.move_to_end(key)
+        self.__dict__.update(symbolic)  # shared with every structure of this pattern: read only
+        # this structure's own arrays, written by the solves
+        N = self.n + self.ne
         self.Kx = np.zeros(self.Ki.size)
-        where = {(int(i), int(j)): p for j in range(N)
-                 for p, i in zip(range(self.Kp[j], self.Kp[j + 1]),
-                                 self.Ki[self.Kp[j]:self.Kp[j + 1]], strict=True)}
-
-        def position(i: int, j: int) -> int:
-            a, b = int(self.iperm[i]), int(self.iperm[j])
-            return where[(min(a, b), max(a, b))]
-
-        self.P_pos = np.array([position(i, j) for i, j in zip(P.indices, P_cols, strict=True)],
-                              dtype=np.int64)
-        self.E_pos = np.full(A.nnz, -1, dtype=np.int64)
-        for p in np.flatnonzero(eq[A_rows]):
-            self.E_pos[p] = position(n + int(self.eq_index[A_rows[p]]), int(A_cols[p]))
-        pr, pa, pb, pp = [], [], [], []
-        for r, ids in self._row_pairs:
-            for x in range(ids.size):
-                for y in range(x + 1):
-                    pr.append(r)
-                    pa.append(ids[x])
-                    pb.append(ids[y])
-                    pp.append(position(int(A_cols[ids[x]]), int(A_cols[ids[y]])))
-        self.pair_row, self.pair_a = np.array(pr, np.int64), np.array(pa, np.int64)
-        self.pair_b, self.pair_pos = np.array(pb, np.int64), np.array(pp, np.int64)
-        self.diag_pos = np.array([where[(k, k)] for k in range(N)], dtype=np.int64)
-        k_soc = self.soc_cols.size
-        self.soc_pos = np.zeros((k_soc + 1, k_soc + 1), dtype=np.int64)
-        for a_, i in enumerate(block.tolist()):
-            for b_, j in enumerate(block.tolist()):
-                self.soc_pos[a_, b_] = position(i, j)
-        self.soc_work, self.soc_H = np.zeros((3, k_soc)), np.zeros((k_soc, k_soc))
-        self.sign = np.ones(N)
-        self.sign[self.iperm[n:]] = -1.0
-        # symbolic factorization
-        parent, Lnz = np.empty(N, np.int64), np.empty(N, np.int64)
-        kern.etree(N, self.Kp, self.Ki, parent, Lnz, np.empty(N, np.int64))
-        self.Lp = np.zeros(N + 1, dtype=np.int64)
-        self.Lp[1:] = np.cumsum(Lnz)
-        self.Li = np.empty(int(self.Lp[-1]), dtype=np.int64)
-        row_count = np.empty(N, np.int64)
-        kern.row_patterns(N, self.Kp, self.Ki, parent, self.Lp, self.Li, row_count,
-                          np.empty(N, np.int64), np.empty(N, np.int64))
-        col_of = np.repeat(np.arange(N), Lnz)
-        by_k = np.lexsort((col_of, self.Li))
-        self.rp = np.zeros(N + 1, dtype=np.int64)
-        self.rp[1:] = np.cumsum(row_count)
-        self.rc, self.rpos = col_of[by_k].astype(np.int64), by_k.astype(np.int64)
         self.Lx, self.D, self.Dinv = np.zeros(self.Li.size), np.zeros(N), np.zeros(N)
-        self.nnz_L = int(self.Li.size)
-        self.P_indptr, self.P_indices = P.indptr.astype(np.int64), P.indices.astype(np.int64)
-        self.A_indptr, self.A_indices = A.indptr.astype(np.int64), A.indices.astype(np.int64)
-        self.Vm, self.Vn, self.Ve = np.zeros((16, m)), np.zeros((2, n)), np.zeros((3, ne))
+        self.Vm, self.Vn, self.Ve = np.zeros((16, m)), np.zeros((2, n)), np.zeros((3, self.ne))
         self.b = np.zeros(N)
         self.hu, self.hl = np.zeros(m, dtype=np.bool_), np.zeros(m, dtype=np.bool_)
+        k_soc = self.soc_cols.size
+        self.soc_work, self.soc_H = np.zeros((3, k_soc)), np.zeros((k_soc, k_soc))
+        self.soc_Lt = (np.zeros((0, 0)) if ellipsoid is None
+                       else np.ascontiguousarray(np.asarray(ellipsoid[2], dtype=float).T))
 
     def kernel(self) -> BoundKernel:
         """:func:`~ltv_mpc.solvers.ipm_kernels.ipm_solve` with this structure bound."""
@@ -237,6 +163,98 @@ class KktStructure:
                            self.diag_pos, self.Vm, self.Vn, self.Ve, self.b, self.hu, self.hl,
                            self.soc_cols, self.soc_s, self.soc_Lt, self.soc_pos, self.soc_work,
                            self.soc_H, checked=7)
+
+
+#: The symbolic part of each KKT pattern seen in this process (ordering, factor pattern, index
+#: maps), by the pattern's digest: a controller set up again (a reset, a rebuilt layout, the
+#: soft QP's controller, the next run of a campaign) skips the ordering. Its arrays are shared
+#: and never written; the oldest entries go first.
+_SYMBOLIC: OrderedDict[bytes, dict[str, Any]] = OrderedDict()
+_SYMBOLIC_MAX = 64
+
+
+def _digest(P: sp.csc_matrix, A: sp.csc_matrix, eq: np.ndarray, cols: np.ndarray,
+            s_col: int) -> bytes:
+    h = hashlib.sha256()
+    for part in (np.array(P.shape + A.shape + (s_col,), np.int64), P.indptr, P.indices,
+                 A.indptr, A.indices, eq, cols):
+        h.update(np.ascontiguousarray(part).tobytes())
+        h.update(b"|")
+    return h.digest()
+
+
+def _symbolic(P: sp.csc_matrix, A: sp.csc_matrix, eq: np.ndarray, soc_cols: np.ndarray,
+              soc_s: int) -> dict[str, Any]:
+    """The read-only part of a :class:`KktStructure` (see its docstring)."""
+    n, m = P.shape[0], A.shape[0]
+    eq_rows = np.flatnonzero(eq)
+    ne = int(eq_rows.size)
+    N = n + ne
+    eq_index = np.zeros(m, dtype=np.int64)
+    eq_index[eq_rows] = np.arange(ne)
+    is_eq = np.ascontiguousarray(eq, dtype=np.bool_)
+    P_cols = np.repeat(np.arange(n, dtype=np.int64), np.diff(P.indptr))
+    A_cols = np.repeat(np.arange(n, dtype=np.int64), np.diff(A.indptr))
+    A_rows = A.indices.astype(np.int64)
+    by_row = np.lexsort((A_cols, A_rows)).astype(np.int64)  # entries by (row, column)
+    row_ptr = np.zeros(m + 1, dtype=np.int64)
+    row_ptr[1:] = np.cumsum(np.bincount(A_rows, minlength=m))
+    count = kern.row_pair_count(row_ptr, is_eq)
+    pair_row, pair_a, pair_b = (np.empty(count, np.int64) for _ in range(3))
+    kern.row_pairs(row_ptr, by_row, is_eq, pair_row, pair_a, pair_b)
+    # every entry (i, j) of K that can be non-zero, in KKT numbering (variables, then the
+    # equalities' multipliers): P, the diagonal, the exact terminal block, E, the A_I^T W A_I
+    block = np.concatenate([soc_cols, [soc_s] if soc_s >= 0 else []]).astype(np.int64)
+    ba, bb = (g.ravel() for g in np.meshgrid(block, block, indexing="ij"))
+    on_eq = eq[A_rows]
+    I = np.concatenate([P.indices, np.arange(N), ba, n + eq_index[A_rows[on_eq]],
+                        A_cols[pair_a]]).astype(np.int64)
+    J = np.concatenate([P_cols, np.arange(N), bb, A_cols[on_eq], A_cols[pair_b]]).astype(np.int64)
+    iperm = np.empty(N, dtype=np.int64)
+    iperm[minimum_degree(N, I, J)] = np.arange(N)
+    pi, pj = iperm[I], iperm[J]
+    keys = np.unique(np.maximum(pi, pj) * N + np.minimum(pi, pj))  # CSC order: column, row
+    Ki = (keys % N).astype(np.int64)
+    Kp = np.zeros(N + 1, dtype=np.int64)
+    Kp[1:] = np.cumsum(np.bincount(keys // N, minlength=N))
+
+    def position(i: np.ndarray, j: np.ndarray) -> np.ndarray:
+        """Positions in K's CSC data of the entries (i, j), KKT numbering."""
+        a, b = iperm[i], iperm[j]
+        return np.searchsorted(keys, np.maximum(a, b) * N + np.minimum(a, b)).astype(np.int64)
+
+    E_pos = np.full(A.nnz, -1, dtype=np.int64)
+    E_pos[on_eq] = position(n + eq_index[A_rows[on_eq]], A_cols[on_eq])
+    k_soc = soc_cols.size
+    soc_pos = np.zeros((k_soc + 1, k_soc + 1), dtype=np.int64)
+    soc_pos[:block.size, :block.size] = position(ba, bb).reshape(block.size, block.size)
+    sign = np.ones(N)
+    sign[iperm[n:]] = -1.0
+    diag = np.arange(N, dtype=np.int64)
+    # symbolic factorization
+    parent, Lnz = np.empty(N, np.int64), np.empty(N, np.int64)
+    kern.etree(N, Kp, Ki, parent, Lnz, np.empty(N, np.int64))
+    Lp = np.zeros(N + 1, dtype=np.int64)
+    Lp[1:] = np.cumsum(Lnz)
+    Li = np.empty(int(Lp[-1]), dtype=np.int64)
+    row_count = np.empty(N, np.int64)
+    kern.row_patterns(N, Kp, Ki, parent, Lp, Li, row_count, np.empty(N, np.int64),
+                      np.empty(N, np.int64))
+    col_of = np.repeat(np.arange(N), Lnz)
+    by_k = np.lexsort((col_of, Li))
+    rp = np.zeros(N + 1, dtype=np.int64)
+    rp[1:] = np.cumsum(row_count)
+    return {"n": n, "m": m, "ne": ne, "eq_index": eq_index, "is_eq": is_eq.copy(),
+            "iperm": iperm, "Kp": Kp, "Ki": Ki, "P_pos": position(P.indices, P_cols),
+            "E_pos": E_pos, "pair_row": pair_row, "pair_a": pair_a, "pair_b": pair_b,
+            "pair_pos": position(A_cols[pair_a], A_cols[pair_b]),
+            "diag_pos": np.searchsorted(keys, diag * N + diag).astype(np.int64),
+            "soc_cols": np.ascontiguousarray(soc_cols, dtype=np.int64), "soc_s": int(soc_s),
+            "soc_pos": soc_pos, "sign": sign, "Lp": Lp, "Li": Li, "rp": rp,
+            "rc": col_of[by_k].astype(np.int64), "rpos": by_k.astype(np.int64),
+            "nnz_L": int(Li.size), "P_indptr": P.indptr.astype(np.int64),
+            "P_indices": P.indices.astype(np.int64), "A_indptr": A.indptr.astype(np.int64),
+            "A_indices": A.indices.astype(np.int64)}
 
 
 def equality_rows(problem: QPProblem) -> np.ndarray:

@@ -473,3 +473,77 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
     for r in range(m):
         y_out[r] = y[eq_index[r]] if is_eq[r] else zu[r] - zl[r]
     return status, it
+
+
+# -- set-up (symbolic) kernels -----------------------------------------------------------------
+
+@njit(cache=True)
+def minimum_degree_order(N: int, I: Any, J: Any, order: Any) -> None:
+    """Elimination order of the graph with edges ``(I[e], J[e])`` by minimum degree.
+
+    Exact degrees on a dense adjacency matrix (``N`` x ``N`` booleans), ties to the lowest
+    index: eliminating a node joins its remaining neighbours into a clique.
+    """
+    adj = np.zeros((N, N), dtype=np.bool_)
+    deg = np.zeros(N, dtype=np.int64)
+    for e in range(I.shape[0]):
+        i, j = I[e], J[e]
+        if i != j and not adj[i, j]:
+            adj[i, j] = adj[j, i] = True
+            deg[i] += 1
+            deg[j] += 1
+    alive = np.ones(N, dtype=np.bool_)
+    nb = np.empty(N, dtype=np.int64)
+    for step in range(N):
+        v = -1
+        best = N + 1
+        for i in range(N):
+            if alive[i] and deg[i] < best:
+                best = deg[i]
+                v = i
+        order[step] = v
+        alive[v] = False
+        k = 0
+        for w in range(N):
+            if adj[v, w] and alive[w]:
+                nb[k] = w
+                k += 1
+        for a in range(k):
+            w = nb[a]
+            adj[w, v] = False
+            deg[w] -= 1
+            for c in range(a + 1, k):
+                u = nb[c]
+                if not adj[w, u]:
+                    adj[w, u] = adj[u, w] = True
+                    deg[w] += 1
+                    deg[u] += 1
+
+
+@njit(cache=True)
+def row_pair_count(row_ptr: Any, is_eq: Any) -> int:
+    """How many entries ``(x, y)``, ``y <= x``, the products ``a_r a_r^T`` of the inequality
+    rows have in all."""
+    total = 0
+    for r in range(is_eq.shape[0]):
+        if not is_eq[r]:
+            k = row_ptr[r + 1] - row_ptr[r]
+            total += k * (k + 1) // 2
+    return total
+
+
+@njit(cache=True)
+def row_pairs(row_ptr: Any, by_row: Any, is_eq: Any, pair_row: Any, pair_a: Any,
+              pair_b: Any) -> None:
+    """The entries of :func:`row_pair_count`: row, and the two entries' positions in the CSC
+    data of ``A`` (``by_row`` lists them row by row)."""
+    e = 0
+    for r in range(is_eq.shape[0]):
+        if is_eq[r]:
+            continue
+        for x in range(row_ptr[r], row_ptr[r + 1]):
+            for y in range(row_ptr[r], x + 1):
+                pair_row[e] = r
+                pair_a[e] = by_row[x]
+                pair_b[e] = by_row[y]
+                e += 1

@@ -40,7 +40,7 @@ import numpy as np
 
 from ltv_mpc.errors import ConfigError, bad_value, check_fields
 from ltv_mpc.models import Boat, Quadcopter
-from ltv_mpc.solvers import DEFAULT_SOLVER
+from ltv_mpc.solvers import DEFAULT_SOLVER, available_backends
 from sim import results
 from sim.campaign.executors import Executor, ProcessExecutor
 from sim.campaign.runs import ROW_COLUMNS, Progress, RunItem, execute
@@ -109,6 +109,9 @@ class CampaignConfig:
         _box("quad_box", self.quad_box, 6)
         _box("boat_box", self.boat_box, 4)
         NetworkConfig(resend=self.resend)  # validates the name
+        if not isinstance(self.solver, str) or self.solver not in available_backends():
+            raise bad_value("solver", self.solver,
+                            f"an installed backend: {', '.join(available_backends())}")
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> CampaignConfig:

@@ -65,7 +65,7 @@ CAMPAIGN_GLOBS = ("rows/part-*.parquet", "rows/.pending-*.jsonl", "scenarios/run
                   "trajectories/run-*.npz")
 
 _CONFIG_FLAGS = ("runs", "seed", "duration", "max_wind", "max_loss", "resend", "max_groups",
-                 "max_landers")
+                 "max_landers", "solver")
 
 
 def add_campaign(sub: Any) -> None:
@@ -92,6 +92,9 @@ def add_campaign(sub: Any) -> None:
                       help="most boats per run, each with its own landers (default 1, at most 8)")
     camp.add_argument("--max-landers", type=int_at_least(1),
                       help="most quadcopters per boat, on pads 1 m apart (default 1, at most 4)")
+    camp.add_argument("--solver", metavar="NAME",
+                      help="QP backend of every run (default osqp_ipm; `ltv-mpc simulate "
+                           "--solver` takes the same names)")
     camp.add_argument("--save-trajectories", action="store_true",
                       help="also store each run's arrays (trajectories/run-NNNNNN.npz)")
     add_executor_args(camp)

@@ -100,18 +100,19 @@ def test_infeasible_and_bad_data_are_statuses():
     assert solve_structure(P, q, A, lo4, hi4, eq)[0] == kern.BAD_DATA
 
 
-def test_minimum_degree_orders_every_node_once_and_fills_less_than_the_natural_order():
+def test_minimum_degree_orders_every_node_once_and_keeps_the_factor_sparse(quad_setup):
     rng = np.random.default_rng(1)
     P, _, A, _, _, eq = random_qp(rng, n=60, m_eq=20, m_in=60)
     s = KktStructure(P, A, eq)
     assert sorted(s.iperm.tolist()) == list(range(s.n + s.ne))
-    # a path graph eliminated from its ends: no fill at all
-    path = [set() for _ in range(6)]
-    for i in range(5):
-        path[i].add(i + 1)
-        path[i + 1].add(i)
-    order = minimum_degree(path)
+    # the MPC's KKT matrix (horizon 30, banded by stages): a factor of a few per cent of dense
+    mpc_s = mpc(quad_setup, "osqp_ipm").backend._ipm.structure
+    assert mpc_s.nnz_L < (mpc_s.n + mpc_s.ne) ** 2 / 50
+    # a path graph is eliminated from its ends (no fill); a star from its leaves, centre last
+    order = minimum_degree(6, np.arange(5), np.arange(1, 6))
     assert order[0] in (0, 5) and sorted(order.tolist()) == list(range(6))
+    star = minimum_degree(5, np.zeros(4, np.int64), np.arange(1, 5))
+    assert 0 in star[-2:].tolist() and sorted(star.tolist()) == list(range(5))
 
 
 def mpc(quad_setup, solver, **kwargs):

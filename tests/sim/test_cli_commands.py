@@ -53,6 +53,18 @@ def test_campaign_json_to_stdout_parses(tmp_path, capfd):
     assert "campaign seed 4: 0/1 landed" in captured.err
 
 
+def test_campaign_solver_flag_reaches_the_runs_and_a_bad_one_is_one_line(tmp_path, capfd):
+    rc = main(["campaign", "--runs", "1", "--seed", "4", "--workers", "1", "--duration", "0.5",
+               "--solver", "osqp", "--out", str(tmp_path / "c"), "--quiet"])
+    assert rc == 0, capfd.readouterr().err
+    store = json.loads((tmp_path / "c" / "store.json").read_text())
+    assert store["config"]["solver"] == "osqp"
+    capfd.readouterr()
+    rc = main(["campaign", "--runs", "1", "--solver", "nosuch", "--out", str(tmp_path / "d")])
+    err = capfd.readouterr().err.strip()
+    assert rc == 2 and err.startswith("ltv-mpc: error: solver: got 'nosuch'") and "\n" not in err
+
+
 def test_loss_sweep_json_to_stdout_parses_and_prints_counts(short, capfd):
     rc = main(["loss-sweep", str(short), "--losses", "0", "--seeds", "1", "--workers", "1",
                "--json", "-"])
