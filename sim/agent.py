@@ -9,6 +9,10 @@
     planned inputs; if violated, move theta by ``eta`` (eq. 13) and put a message in the outbox;
 (d) the stopping condition ``||y_i(t_k) - theta|| <= epsilon``.
 
+In (c) and (d) the output is compared with the point of theta the vehicle holds at rest,
+``C H_x theta``: for a quadcopter theta itself, for a platform whose output lies on the water
+(``y_z = 0``) theta's xy, so a deck raised to ``platform_height`` does not keep it triggering.
+
 The agent applies the first planned input whether or not its stopping condition holds: Algorithm
 1 ends for the *team* when every agent meets it at the same step (the runner then ends the
 negotiation), and until then an agent that is already close keeps tracking theta rather than
@@ -190,6 +194,9 @@ class Agent:
         self.theta_set = theta_set
         self.alpha_policy = alpha_policy
         self.alpha_bar = float(mpc.alpha_bar)
+        #: ``I - C H_x``: the directions of theta the output does not follow at steady state
+        #: (zero for a quadcopter; theta's height for a platform whose output lies on the water)
+        self._unheld = np.eye(3) - self.model.C @ self.model.H_x
         self.alpha = self.alpha_bar
         self.negotiating = True
         self.stamp: tuple[int, int] = (-1, -1)
@@ -286,6 +293,9 @@ class Agent:
         if observation.pad_offset is not None:
             raised[:2] = observation.pad_offset
         held = self.model.C @ (self.model.H_x @ (theta_k + raised))
+        # what the output cannot reach of the aimed point (a platform's deck height above its
+        # output plane): the trigger and the stopping condition compare y with C H_x theta
+        unheld = self._unheld @ (theta_k + raised)
         if observation.x_lower is None:
             plan = self.mpc.solve(observation.x, held, alpha=alpha_k)
         else:
@@ -296,8 +306,8 @@ class Agent:
         V_o = float("nan")
         triggered = updated = False
         if self.negotiating:
-            upd = update_theta(theta_k, plan.nominal_outputs[-1] - raised, eta=self.eta,
-                               epsilon=self.epsilon, theta_set=self.theta_set)
+            upd = update_theta(theta_k, plan.nominal_outputs[-1] - raised + unheld,
+                               eta=self.eta, epsilon=self.epsilon, theta_set=self.theta_set)
             V_o, triggered, updated = upd.V_o, upd.triggered, upd.updated
             if updated:
                 self._move_theta(upd.theta)
@@ -312,7 +322,7 @@ class Agent:
         reset = plan.warm_start_reset
         trigger_ms = 1e3 * (time.perf_counter() - t_trigger)
         y = self.model.C @ observation.x
-        stop = stopping_met(y - raised, theta_k, self.epsilon)
+        stop = stopping_met(y - raised + unheld, theta_k, self.epsilon)
         timing = dict(plan.timing)
         timing["trigger"] = trigger_ms
         timing["agent"] = 1e3 * (time.perf_counter() - t_start)

@@ -247,3 +247,28 @@ def test_rendezvous_needs_agreement_under_heavy_loss() -> None:
     assert a["theta_disagreement"][k_rv] <= AGREEMENT_TOLERANCE
     assert s["touchdown_time"] > s["rendezvous_time"]
     assert s["touchdowns_off_platform"] == 0
+
+
+@pytest.mark.parametrize("name", ["nominal", "nominal-guarded"])
+def test_a_raised_deck_is_reached_after_rendezvous_and_landed_on(name: str) -> None:
+    """``platform_height = 0.5``: theta lies on the deck plane, 0.5 m above the boat's output
+    plane (the water); the boat's trigger and stopping condition compare its output with the
+    point it can hold (``C H_x theta``), so it stops, the team meets rendezvous, and the
+    quadcopter lands on the raised deck, at its height, after rendezvous."""
+    deck = 0.5
+    result = run_scenario(builtin(name).replace(platform_height=deck))
+    s = result.summary
+    assert s["rendezvous"] and s["landed"] and s["outcome"] == "landed"
+    assert s["touchdown_time"] > s["rendezvous_time"]
+    assert s["touchdowns_off_platform"] == 0
+    assert s["theta_final"][2] == pytest.approx(deck)
+    assert s["landing_offset_xy"] <= 0.5 * result.scenario.platform_size
+    # the boat, on the water, meets its stopping condition: within epsilon of theta's xy
+    k_rv = round(s["rendezvous_time"] / result.scenario.dt)
+    boat_xy = result.arrays["agent1_x"][k_rv, :2]
+    assert np.linalg.norm(boat_xy - np.asarray(s["theta_final"][:2])) <= result.scenario.epsilon
+    # the lander touches down at the deck's height, and is never below it before
+    z = result.arrays["agent0_x"][:, 2]
+    k_td = round(s["touchdown_time"] / result.scenario.dt)
+    assert abs(z[k_td] - deck) <= result.scenario.landing_tolerance
+    assert z[:k_td].min() > deck + result.scenario.landing_tolerance
