@@ -23,7 +23,11 @@ dataclass *is* the model) that subclasses :class:`Model` and defines:
   ``H_x``, ``H_u`` (``x_bar = H_x theta``, ``u_bar = H_u theta`` for a rendezvous point
   ``theta``);
 * its bounds: boxes ``x_lower``, ``x_upper``, ``u_lower``, ``u_upper`` and, optionally,
-  Euclidean-norm bounds ``norm_constraints``.
+  Euclidean-norm bounds ``norm_constraints``. Every instance's boxes are checked when it is
+  created, after the class's own ``__post_init__`` (:func:`check_bounds`): finite input bounds
+  with ``u_lower < u_upper``, state bounds with ``x_lower <= x_upper`` (``-inf``/``+inf`` where
+  unbounded), so parameters that make an empty or degenerate box are a one-line
+  :class:`~ltv_mpc.errors.ConfigError` naming the bound.
 
 A subclass that misses one of the required members fails when the class is created, with a
 one-line :class:`~ltv_mpc.errors.ConfigError` naming the member; an intermediate class that
@@ -77,6 +81,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ltv_mpc.errors import ConfigError, DimensionError, bad_value
 from ltv_mpc.models.kernels import source_digest
+from ltv_mpc.validation import real_array
 
 FloatArray = NDArray[np.float64]
 Kernel = Callable[..., None]
@@ -153,6 +158,9 @@ class Model(ABC):
 
     def __init_subclass__(cls, *, abstract: bool = False, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
+        own = cls.__dict__.get("__post_init__")
+        if own is not None and not getattr(own, "_checks_bounds", False):
+            cls.__post_init__ = _then_check_bounds(own)  # type: ignore[method-assign]
         if abstract:
             return
         _check_definition(cls)
@@ -165,6 +173,11 @@ class Model(ABC):
             cls.rhs_compiled = njit(cls.rhs_kernel)
         if "jac_compiled" not in cls.__dict__:
             cls.jac_compiled = njit(cls.jac_kernel)
+
+    def __post_init__(self, *_: Any) -> None:
+        """Check the boxes of the new instance (:func:`check_bounds`); a subclass's own
+        ``__post_init__`` runs first, then this check."""
+        check_bounds(self)
 
     # -- sizes -----------------------------------------------------------------------------
     @property
@@ -327,6 +340,67 @@ def _check_definition(cls: type[Model]) -> None:
     for member in ("rhs_kernel", "jac_kernel"):
         if not callable(getattr(cls, member)):
             raise bad(member, REQUIRED_ATTRIBUTES[member])
+
+
+def _then_check_bounds(post_init: Callable[..., None]) -> Callable[..., None]:
+    """A subclass's ``__post_init__`` followed by :func:`check_bounds`."""
+
+    def checked(self: Model, *args: Any) -> None:
+        post_init(self, *args)
+        check_bounds(self)
+
+    checked._checks_bounds = True  # type: ignore[attr-defined]
+    checked.__name__ = "__post_init__"
+    checked.__doc__ = post_init.__doc__
+    checked.__qualname__ = post_init.__qualname__
+    return checked
+
+
+def check_bounds(model: Model) -> None:
+    """Check a vehicle's boxes: shapes, finite ``u_lower < u_upper``, ``x_lower <= x_upper``.
+
+    Input bounds must be finite (the controller samples and scales within them) and leave a
+    non-empty interior; a state bound may be ``-inf``/``+inf`` (unbounded) but not NaN, a lower
+    bound not ``+inf`` and an upper bound not ``-inf``.
+
+    Raises
+    ------
+    DimensionError
+        If a box has the wrong shape.
+    ConfigError
+        Naming the first bad bound as ``Class.u_upper[j] (input name)``, its value and what
+        was expected, e.g. ``Rover.u_upper[0] (ax): got 0.0, expected > u_lower[0] = 0.0``.
+    """
+    name = type(model).__qualname__
+    boxes = {}
+    for member, size in (("u_lower", model.nu), ("u_upper", model.nu),
+                         ("x_lower", model.nx), ("x_upper", model.nx)):
+        box = real_array(f"{name}.{member}", getattr(model, member))
+        if box.shape != (size,):
+            raise DimensionError(f"{name}.{member}: got shape {box.shape}, expected ({size},)")
+        boxes[member] = box + 0.0  # -0.0 reads as 0
+
+    def field(member: str, i: int, names: tuple[str, ...]) -> str:
+        return f"{name}.{member}[{i}] ({names[i]})"
+
+    lo, up = boxes["u_lower"], boxes["u_upper"]
+    for j in range(model.nu):
+        for member, value in (("u_lower", lo[j]), ("u_upper", up[j])):
+            if not np.isfinite(value):
+                raise bad_value(field(member, j, model.input_names), float(value),
+                                "a finite number (input bounds are finite)")
+        if not lo[j] < up[j]:
+            raise bad_value(field("u_upper", j, model.input_names), float(up[j]),
+                            f"> u_lower[{j}] = {float(lo[j])!r}")
+    lo, up = boxes["x_lower"], boxes["x_upper"]
+    for i in range(model.nx):
+        for member, value, wrong in (("x_lower", lo[i], np.inf), ("x_upper", up[i], -np.inf)):
+            if np.isnan(value) or value == wrong:
+                raise bad_value(field(member, i, model.state_names), float(value),
+                                f"a number or {-wrong:g} (unbounded)")
+        if not lo[i] <= up[i]:
+            raise bad_value(field("x_upper", i, model.state_names), float(up[i]),
+                            f">= x_lower[{i}] = {float(lo[i])!r}")
 
 
 def _is_index(i: object, n: int) -> bool:

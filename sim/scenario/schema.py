@@ -334,6 +334,10 @@ def _param_error(cls: type[Model], params: Mapping[str, Any], exc: Exception) ->
         for prefix in (*(f"{base.__name__}.{key}:" for base in cls.__mro__), f"{key}:"):
             if text.startswith(prefix):
                 return ConfigError(f"params.{key}:{text[len(prefix):]}")
+    if isinstance(exc, ConfigError) and text.startswith(f"{cls.__qualname__}."):
+        # a member of the vehicle, e.g. a box its parameters make empty (check_bounds)
+        given = ", ".join(f"{key} = {shown(value)}" for key, value in params.items())
+        return ConfigError(f"params{f' ({given})' if given else ''}: {text}")
     return ConfigError(f"params: {cls.__name__} refused its parameters: {text[:120]}")
 
 

@@ -57,3 +57,25 @@ def test_the_rover_example_lands(tmp_path: Path) -> None:
                                            quad["final_output"][:2], strict=True)) ** 0.5
     assert gap < 0.5
     assert summary["max_constraint_violation"] <= 1e-6
+
+
+@pytest.mark.parametrize(("a_max", "got", "lower"), [("-1.5", "-1.5", "1.5"),
+                                                     ("0.0", "0.0", "0.0")])
+def test_a_rover_parameter_that_empties_its_input_box_is_one_line(tmp_path: Path, a_max: str,
+                                                                  got: str, lower: str) -> None:
+    """``a_max <= 0`` makes the rover's input interval ``[-a_max, a_max]`` empty or a point:
+    the command refuses the scenario with one line naming the bound, exit 2, before any work."""
+    for _, name, body in _blocks():
+        if name == "rover.toml":
+            body = body.replace("a_max = 1.5", f"a_max = {a_max}")
+            assert f"a_max = {a_max}" in body
+        if name:
+            (tmp_path / name).write_text(body, encoding="utf-8")
+    done = subprocess.run([sys.executable, "-m", "sim.cli", "simulate", "rover.toml",
+                           "--no-plots", "--out", str(tmp_path / "run")], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.count("\n") == 1 and "Traceback" not in done.stderr, done.stderr
+    assert (f"agent[1].params (a_max = {a_max}): Rover.u_upper[0] (ax): got {got}, "
+            f"expected > u_lower[0] = {lower}") in done.stderr
+    assert not (tmp_path / "run").exists()

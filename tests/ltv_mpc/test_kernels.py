@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 import textwrap
@@ -18,7 +19,7 @@ from typing import Any, ClassVar
 import numpy as np
 import pytest
 
-from ltv_mpc import Boat, ConfigError, Quadcopter
+from ltv_mpc import Boat, ConfigError, DimensionError, Quadcopter
 from ltv_mpc.discretize import (
     linearization_stabilizable,
     linearize,
@@ -320,3 +321,74 @@ def test_the_documented_example_is_a_complete_vehicle():
     x_bar, u_bar = model.steady_state(np.array([3.0, 4.0, 5.0]))
     np.testing.assert_array_equal(model.output(x_bar), [3, 4, 0])  # on the ground
     np.testing.assert_array_equal(model.f(x_bar, u_bar), 0)  # at rest
+
+
+# -- the boxes of an instance (check_bounds) ---------------------------------------------------
+
+
+@dataclass(frozen=True, kw_only=True)
+class Rover(PointMass):
+    """docs/extending.md's rover: ``|u_j| <= a_max``, speed unbounded by the box."""
+
+    kind: ClassVar[str] = "bounded_rover"
+    a_max: float = 1.0
+    u_lower = property(lambda self: np.full(2, -self.a_max))
+    u_upper = property(lambda self: np.full(2, self.a_max))
+
+
+@dataclass(frozen=True, kw_only=True)
+class CheckedRover(Rover):
+    """A vehicle with its own ``__post_init__`` (not calling the base's): still checked."""
+
+    kind: ClassVar[str] = "checked_rover"
+    d_max: float = 10.0
+
+    def __post_init__(self) -> None:
+        if self.d > self.d_max:
+            raise ConfigError(f"CheckedRover.d: got {self.d}, expected at most {self.d_max}")
+
+
+@pytest.mark.parametrize("cls", [Rover, CheckedRover])
+@pytest.mark.parametrize(("a_max", "message"), [
+    (-1.5, "u_upper[0] (ax): got -1.5, expected > u_lower[0] = 1.5"),
+    (0.0, "u_upper[0] (ax): got 0.0, expected > u_lower[0] = 0.0"),
+    (np.inf, "u_lower[0] (ax): got -inf, expected a finite number"),
+    (np.nan, "u_lower[0] (ax): got nan, expected a finite number"),
+])
+def test_an_empty_or_unbounded_input_box_is_refused_naming_the_bound(cls, a_max, message):
+    """An input interval must have an interior (the controller divides by and samples within
+    ``u_upper - u_lower``): ``a_max <= 0`` makes it empty or a point, ``inf`` unbounded."""
+    with pytest.raises(ConfigError) as info:
+        cls(a_max=a_max)
+    text = str(info.value)
+    assert text.startswith(f"{cls.__qualname__}.{message}"), text
+    assert "\n" not in text
+    cls(a_max=1e-3)  # any positive bound leaves an interval
+
+
+def test_state_boxes_may_be_unbounded_but_not_empty_or_nan():
+    def with_box(lower, upper):
+        @dataclass(frozen=True, kw_only=True)
+        class Boxed(PointMass):
+            kind: ClassVar[str] = "boxed"
+            x_lower = property(lambda self: np.array(lower, dtype=float))
+            x_upper = property(lambda self: np.array(upper, dtype=float))
+        return Boxed
+
+    inf = np.inf
+    with_box([-inf, -inf, 0.0, -1.0], [inf, inf, 0.0, 1.0])()  # equal bounds hold a state
+    cases = [
+        ([-inf, -inf, -1.0, 2.0], [inf, inf, 1.0, 1.0],
+         "Boxed.x_upper[3] (vy): got 1.0, expected >= x_lower[3] = 2.0"),
+        ([-inf, np.nan, -1.0, -1.0], [inf, inf, 1.0, 1.0],
+         "Boxed.x_lower[1] (py): got nan, expected a number or -inf (unbounded)"),
+        ([inf, -inf, -1.0, -1.0], [inf, inf, 1.0, 1.0],
+         "Boxed.x_lower[0] (px): got inf, expected a number or -inf (unbounded)"),
+        ([-inf, -inf, -1.0, -1.0], [inf, -inf, 1.0, 1.0],
+         "Boxed.x_upper[1] (py): got -inf, expected a number or inf (unbounded)"),
+    ]
+    for lower, upper, message in cases:
+        with pytest.raises(ConfigError, match=re.escape(message)):
+            with_box(lower, upper)()
+    with pytest.raises(DimensionError, match=re.escape("Boxed.x_upper: got shape (3,)")):
+        with_box([-1.0] * 4, [1.0] * 3)()
