@@ -45,3 +45,11 @@ def probabilities(text: str) -> list[float]:
                                          "probabilities in [0, 1)") from None
 
 
+def endpoint(text: str) -> str:
+    """A zenoh endpoint for ``--connect`` (:mod:`sim.transport.endpoints`)."""
+    from sim.transport.endpoints import ENDPOINT_FORM, endpoint_problem
+
+    problem = endpoint_problem(text)
+    if problem is not None:
+        raise argparse.ArgumentTypeError(f"got {text!r} ({problem}), expected {ENDPOINT_FORM}")
+    return text

@@ -11,7 +11,7 @@ import argparse
 import sys
 from typing import Any
 
-from sim.cli.argtypes import positive_float
+from sim.cli.argtypes import endpoint, positive_float
 from sim.cli.common import add_json, add_out, add_quiet
 from sim.cli.output import Output, check_json_path, distance, prepare_out_dir, seconds
 
@@ -32,7 +32,7 @@ def add_parser(sub: Any) -> None:
     clock.add_argument("--as-fast-as-possible", dest="realtime", action="store_false",
                        help="lock-step on the plant's clock (default; same results as "
                        "simulate)")
-    fly.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+    fly.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", type=endpoint,
                      help="a zenoh router, e.g. tcp/host:7447 (default: peers on 127.0.0.1)")
     fly.add_argument("--kill", action="append", default=[], metavar="AGENT@T",
                      help="SIGKILL agent AGENT at plant time T s (tests; repeatable)")
@@ -50,6 +50,9 @@ def add_parser(sub: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``fly``; returns the exit code."""
+    from sim.transport.launcher import Kill
+
+    kills = [Kill.parse(k) for k in args.kill]  # before anything is written
     check_json_path(args.json_path, created=[args.out] if args.out is not None else [])
     if args.out is not None:
         prepare_out_dir(args.out, force=args.force, own_files=FLY_FILES if args.force else ())
@@ -57,12 +60,11 @@ def run(args: argparse.Namespace) -> int:
     with io.working():
         from sim.runner import default_out_dir
         from sim.scenario import load_scenario
-        from sim.transport.launcher import Kill, fly
+        from sim.transport.launcher import fly
 
         scenario = load_scenario(args.scenario)
         if args.duration is not None:
             scenario = scenario.replace(duration=args.duration)
-        kills = [Kill.parse(k) for k in args.kill]
         out = args.out if args.out is not None else default_out_dir(f"{scenario.name}-fly")
         result = fly(scenario, out_dir=out, realtime=args.realtime, connect=args.connect,
                      kills=kills, safe_height=args.safe_height,

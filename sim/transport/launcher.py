@@ -45,6 +45,7 @@ from sim.transport.session import (
     FlyConfig,
     Presence,
     TransportError,
+    check_endpoint,
     import_zenoh,
     zenoh_config,
 )
@@ -150,6 +151,8 @@ def fly(scenario: Scenario, *, out_dir: str | Path, realtime: bool = False,
         A process failed before the run started, or the run did not end in time.
     """
     check_scenario(scenario, kills)
+    for endpoint in connect:
+        check_endpoint("connect", endpoint)
     out = Path(out_dir)
     (out / "logs").mkdir(parents=True, exist_ok=True)
     (out / "scenario.toml").write_text(dumps(scenario), encoding="utf-8")

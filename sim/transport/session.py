@@ -19,13 +19,32 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ltv_mpc.errors import SimulationError, bad_value
+from ltv_mpc.errors import ConfigError, SimulationError, abbreviated, bad_value
 from sim.transport.codec import Keys, name_in
+from sim.transport.endpoints import ENDPOINT_FORM, endpoint_problem
 
 logger = logging.getLogger(__name__)
 
 #: The only host the default configuration listens on or connects to.
 LOCALHOST = "127.0.0.1"
+
+
+def check_endpoint(field: str, text: object) -> str:
+    """A zenoh endpoint the transport can open (:func:`sim.transport.endpoints.endpoint_problem`),
+    returned unchanged.
+
+    Raises
+    ------
+    ConfigError
+        Naming ``field`` (e.g. ``connect``), the value and
+        :data:`~sim.transport.endpoints.ENDPOINT_FORM`.
+    """
+    problem = endpoint_problem(text)
+    if problem is not None:
+        raise ConfigError(f"{field}: got {abbreviated(text)} ({problem}), "
+                          f"expected {ENDPOINT_FORM}")
+    assert isinstance(text, str)
+    return text
 
 
 class TransportError(SimulationError):

@@ -269,3 +269,31 @@ def test_a_run_without_steps_is_refused_before_it_starts(tmp_path, capfd):
     assert rc == 2 and captured.out == ""
     assert captured.err.count("\n") == 1 and "duration" in captured.err
     assert not (tmp_path / "run" / "summary.json").exists()
+
+
+@pytest.mark.parametrize(("endpoint", "problem"), [
+    ("foo", "not of the form <protocol>/<address>"),
+    ("tcp/foo", "no <host>:<port> address"),
+    ("tcp/host:99999", "port '99999' not in 1..65535"),
+    ("xyz/a:1", "unknown protocol 'xyz'"),
+])
+def test_fly_connect_not_an_endpoint_is_one_line_exit_2_before_any_work(endpoint, problem,
+                                                                         tmp_path):
+    """zenoh's own check is a traceback (``foo``) or none at all (``tcp/foo`` opens and never
+    connects): the flag is checked when parsed, nothing is written, no process started."""
+    out = tmp_path / "run"
+    rc, err, elapsed, imported = _no_work(["fly", "nominal", "--connect", endpoint,
+                                           "--out", str(out)])
+    assert rc == 2 and err.count("\n") == 1 and "Traceback" not in err, err
+    assert err.startswith(f"ltv-mpc: error: argument --connect: got {endpoint!r} ({problem}), "
+                          "expected an endpoint <protocol>/<host>:<port> such as tcp/"), err
+    assert not imported and elapsed < 1.0
+    assert not out.exists()
+
+
+def test_fly_connect_accepts_the_endpoints_zenoh_opens():
+    p = parser()
+    good = ["tcp/192.168.1.5:7447", "tcp/localhost:7447", "udp/[::1]:7447", "tls/router.lan:1",
+            "quic/10.0.0.1:7447?iface=eth0", "ws/host:80#x=1", "unixsock-stream//tmp/zenoh.sock"]
+    args = p.parse_args(["fly", "nominal", *[f"--connect={e}" for e in good]])
+    assert args.connect == good

@@ -151,3 +151,14 @@ def test_received_messages_are_due_after_min_delay_and_delay_steps(
     assert node._due(first_due - 1) == []
     assert [m.step for m in node._due(first_due)] == [5]
     assert node.inbox.theta == []
+
+
+def test_fly_refuses_a_connect_endpoint_before_writing_anything(tmp_path) -> None:
+    from sim.transport.launcher import fly
+
+    out = tmp_path / "run"
+    with pytest.raises(ConfigError, match=r"^connect: got 'tcp/foo' \(no <host>:<port> "
+                                          r"address\), expected an endpoint ") as info:
+        fly(load_scenario("nominal"), out_dir=out, connect=["tcp/127.0.0.1:7447", "tcp/foo"])
+    assert "\n" not in str(info.value)
+    assert not out.exists()
