@@ -44,7 +44,7 @@ from ltv_mpc.solvers import DEFAULT_SOLVER, available_backends
 from sim import results
 from sim.campaign.executors import Executor, ProcessExecutor
 from sim.campaign.runs import ROW_COLUMNS, Progress, RunItem, execute
-from sim.campaign.store import RunStore, load_campaign, read_meta
+from sim.campaign.store import STORE_FILE, RunStore, load_campaign, read_meta
 from sim.channel import NetworkConfig
 from sim.faults import FaultConfig
 from sim.scenario import AgentSpec, Scenario, WindSpec, dumps
@@ -224,6 +224,9 @@ class CampaignResult:
     summary: dict[str, Any]
     out_dir: Path | None
     recomputed: int = 0
+    #: Damaged parts the resume set aside (``rows/.damaged-part-NNNNNN.parquet``), whose runs
+    #: it computed again.
+    set_aside: tuple[Path, ...] = ()
 
 
 def _reason_kind(reason: str) -> str:
@@ -328,13 +331,17 @@ def resume_config(out_dir: str | Path) -> CampaignConfig:
     FileNotFoundError
         If there is no store.
     ConfigError
-        If the store holds something other than a campaign.
+        If the store holds something other than a campaign, or its ``store.json`` is damaged
+        (the message names it).
     """
     meta = read_meta(out_dir)
     if meta.get("kind") != "campaign":
         raise ConfigError(f"resume: {str(out_dir)!r} holds a {meta.get('kind')!r}, "
                           "expected a campaign")
-    return CampaignConfig.from_dict(meta["config"])
+    try:
+        return CampaignConfig.from_dict(meta["config"])
+    except (ConfigError, TypeError) as exc:  # a store.json edited or damaged
+        raise ConfigError(f"{Path(out_dir) / STORE_FILE}: config.{exc}") from None
 
 
 def run_campaign(config: CampaignConfig, *, out_dir: str | Path | None = None,
@@ -410,7 +417,8 @@ def run_campaign(config: CampaignConfig, *, out_dir: str | Path | None = None,
             if summary["complete"]:
                 _write_csv(out / "campaign.csv", out)
     return CampaignResult(rows=rows, summary=summary, out_dir=out,
-                          recomputed=len(session) if resume else 0)
+                          recomputed=len(session) if resume else 0,
+                          set_aside=tuple(store.set_aside) if store is not None else ())
 
 
 def _open_store(out: Path | None, config: CampaignConfig,

@@ -18,6 +18,14 @@ file, then rename, then the journal is removed; a journal whose part exists is a
 kill between the two and is ignored). Opening a store again (``--resume``) turns leftover
 journals into parts, and :meth:`RunStore.done` tells which runs are already there.
 
+A damaged store is a one-line :class:`~ltv_mpc.errors.ConfigError` naming the file: a
+``store.json`` that is not the JSON written here (nothing can be resumed without it), or a part
+that does not read back whole (truncated, overwritten). Parts are renamed into place whole, so
+a damaged part comes from outside (a disk, a copy); reading (:func:`load_campaign`) refuses
+it, and resuming (:meth:`RunStore.open`) sets it aside as ``rows/.damaged-part-NNNNNN.parquet``
+(kept, ignored from then on) and lists it in :attr:`RunStore.set_aside`: its runs are no longer
+:meth:`~RunStore.done`, so the resumed campaign computes them again, with their own seeds.
+
 Parquet parts rather than one file per run: a part holds hundreds of rows behind one footer
 (10^6 runs are a few thousand files, not a million), and the journal keeps the per-row cost
 at one line of JSON. Files whose name starts with ``.`` are ignored by
@@ -30,6 +38,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import time
 from collections.abc import Mapping
 from pathlib import Path
@@ -68,6 +77,28 @@ def _valid_rows(path: Path) -> list[dict[str, Any]]:
             except json.JSONDecodeError:
                 break
     return rows
+
+
+def _part_damage(part: Path, columns: Mapping[str, str]) -> str | None:
+    """``None`` if the part reads back whole with the store's columns, else why not."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    try:
+        table = pq.read_table(part, schema=_schema(columns))
+    except (pa.ArrowException, OSError) as exc:
+        text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        text = re.sub(r"^Could not open Parquet input source '[^']*': ", "", text)
+        return text.split(". ")[0].rstrip(".")[:100]
+    if table.num_rows == 0:
+        return "no rows"
+    return None
+
+
+def _damaged_part_error(part: Path, why: str) -> ConfigError:
+    return ConfigError(f"{part}: got a damaged Parquet part ({why}), expected a whole part of "
+                       f"the store; --resume {part.parent.parent} sets it aside and computes "
+                       "its runs again")
 
 
 def _write_part(rows_dir: Path, seq: int, rows: list[dict[str, Any]],
@@ -118,6 +149,8 @@ class RunStore:
         self._buffer: list[dict[str, Any]] = []
         self._journal: IO[str] | None = None
         self._opened_at = 0.0
+        #: Damaged parts moved aside on opening (their new paths); their runs are not done.
+        self.set_aside: list[Path] = self._set_aside_damaged(parts)
         self.recovered = self._compact_journals()
 
     @classmethod
@@ -143,6 +176,21 @@ class RunStore:
     def open(cls, path: str | Path, **kwargs: Any) -> RunStore:
         """Open an existing store to add the missing runs."""
         return cls(Path(path), read_meta(path), **kwargs)
+
+    def _set_aside_damaged(self, parts: list[Path]) -> list[Path]:
+        """Rename the parts that do not read back whole to ``.damaged-part-NNNNNN.parquet``."""
+        moved = []
+        for part in parts:
+            if _part_damage(part, self.columns) is None:
+                continue
+            target = part.with_name(f".damaged-{part.name}")
+            n = 1
+            while target.exists():
+                target = part.with_name(f".damaged-{part.stem}-{n}.parquet")
+                n += 1
+            os.replace(part, target)
+            moved.append(target)
+        return moved
 
     def _compact_journals(self) -> int:
         """Turn leftover journals into parts; return how many rows they held."""
@@ -218,15 +266,49 @@ def read_meta(path: str | Path) -> dict[str, Any]:
     ------
     FileNotFoundError
         If ``path`` holds no store.
+    ConfigError
+        Naming the file, if it is not the JSON written by :meth:`RunStore.create` (a mapping
+        with a string ``kind``, a ``config`` mapping and ``columns`` of the store's types,
+        ``run`` and ``seed`` among them).
     """
     file = Path(path) / STORE_FILE
     if not file.is_file():
         raise FileNotFoundError(f"no campaign in {str(path)!r} (no {STORE_FILE})")
-    meta: dict[str, Any] = json.loads(file.read_text(encoding="utf-8"))
-    return meta
+    expected = ("the JSON the store was created with (kind, config, columns); it cannot be "
+                "resumed without it")
+    try:
+        meta = json.loads(file.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        why = (f"invalid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}"
+               if isinstance(exc, json.JSONDecodeError) else "bytes that are not UTF-8")
+        raise ConfigError(f"{file}: got {why}, expected {expected}") from None
+    problem = _meta_problem(meta)
+    if problem is not None:
+        raise ConfigError(f"{file}: got {problem}, expected {expected}")
+    return dict(meta)
+
+
+def _meta_problem(meta: Any) -> str | None:
+    """What is wrong with the contents of a ``store.json``, or ``None``."""
+    if not isinstance(meta, dict):
+        return f"a JSON {type(meta).__name__}, not an object"
+    if not isinstance(meta.get("kind"), str):
+        return "no string 'kind'"
+    if not isinstance(meta.get("config"), dict):
+        return "no 'config' object"
+    columns = meta.get("columns")
+    if not isinstance(columns, dict):
+        return "no 'columns' object"
+    bad = [f"{name}: {kind!r}" for name, kind in columns.items() if kind not in TYPES]
+    if bad:
+        return f"column {bad[0]} (not one of {', '.join(TYPES)})"
+    if columns.get("run") != "int64" or columns.get("seed") != "int64":
+        return "columns without int64 'run' and 'seed'"
+    return None
 
 
 def _read_parts(path: Path, columns: Mapping[str, str], names: list[str] | None = None) -> Any:
+    import pyarrow as pa
     import pyarrow.dataset as ds
 
     schema = _schema(columns)
@@ -234,7 +316,15 @@ def _read_parts(path: Path, columns: Mapping[str, str], names: list[str] | None 
     if not parts:
         table = schema.empty_table()
     else:
-        table = ds.dataset([str(p) for p in parts], format="parquet", schema=schema).to_table()
+        try:
+            table = ds.dataset([str(p) for p in parts], format="parquet",
+                               schema=schema).to_table()
+        except (pa.ArrowException, OSError):
+            for part in parts:  # name the first damaged one
+                why = _part_damage(part, columns)
+                if why is not None:
+                    raise _damaged_part_error(part, why) from None
+            raise
     return table.select(names) if names is not None else table
 
 
@@ -249,6 +339,10 @@ def load_campaign(path: str | Path) -> Any:
     ------
     FileNotFoundError
         If ``path`` holds no store.
+    ConfigError
+        Naming the damaged file: a ``store.json`` that is not the store's JSON, or a part that
+        does not read back whole (resuming the store sets it aside and computes its runs
+        again).
     """
     import pyarrow as pa
 

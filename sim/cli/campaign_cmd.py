@@ -132,6 +132,9 @@ def run_campaign_command(args: argparse.Namespace) -> int:
     io.write_json(s)
     again = (f"; {result.recomputed} runs recomputed, {s['runs_done'] - result.recomputed} kept"
              if args.resume is not None else "")
+    if result.set_aside:
+        again += (f" (damaged, set aside: "
+                  f"{', '.join(str(p.relative_to(out)) for p in result.set_aside)})")
     landers = (f" ({count(s['landers_landed'], s['landers'], 'landers landed')}, "
                f"{s['touchdowns_off_platform']} off a platform, {s['hard_landings']} hard, "
                f"{s['landers_airborne']} airborne)" if s["landers"] != s["runs_done"] else

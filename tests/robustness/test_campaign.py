@@ -162,3 +162,35 @@ def test_campaign_command_errors_are_one_line(tmp_path, capsys):
                  "tcp://h:8786"]) == 2
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 4 and all(line.startswith("ltv-mpc: error: ") for line in lines)
+
+
+@pytest.mark.slow
+def test_campaign_resume_of_a_damaged_store(tmp_path, capsys):
+    """A corrupt store.json is one line naming it (exit 2, nothing run); a truncated part is
+    set aside on --resume and its runs computed again, to the rows they had (seeded by run)."""
+    out = tmp_path / "c"
+    assert main(["campaign", "--runs", "2", "--seed", "3", "--workers", "1", "--duration", "4",
+                 "--out", str(out), "--quiet"]) == 0
+    clean = _strip(records_of(out))
+    meta = (out / "store.json").read_text()
+    (out / "store.json").write_text("{bad")
+    capsys.readouterr()
+    assert main(["campaign", "--resume", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"ltv-mpc: error: {out / 'store.json'}: got invalid JSON: ") and \
+        err.count("\n") == 1, err
+    (out / "store.json").write_text(meta)
+    part = out / "rows" / "part-000000.parquet"
+    part.write_bytes(part.read_bytes()[:100])
+    assert main(["campaign", "--resume", str(out), "--json", "-"]) == 0
+    captured = capsys.readouterr()
+    assert json.loads(captured.out)["runs_recomputed"] == 2
+    assert ("2 runs recomputed, 0 kept (damaged, set aside: rows/.damaged-part-000000.parquet)"
+            in captured.err), captured.err
+    assert _strip(records_of(out)) == clean
+
+
+def records_of(out):
+    from sim.campaign.core import records
+
+    return records(load_campaign(out))
