@@ -28,7 +28,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -40,6 +40,7 @@ from sim.campaign.executors import Executor, SerialExecutor
 from sim.campaign.runs import Progress, RunItem, execute
 from sim.campaign.sweep import random_sources, seeded
 from sim.scenario import TERMINALS, GustSpec, Scenario, WindSpec
+from sim.scenario.schema import MAX_ACCELERATION
 
 _AGENT = re.compile(r"([A-Za-z_]+?)(\d+)")
 
@@ -121,20 +122,48 @@ class EnvelopeConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise bad_value(name, value, "an integer >= 1")
-        for name in ("max_magnitude", "tolerance", "gust_tau"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise bad_value(name, value, "a positive number")
-        if not (math.isfinite(self.gust_std) and self.gust_std >= 0):
-            raise bad_value("gust_std", self.gust_std, "a non-negative number (m/s^2)")
-        if not 0 < self.landing_rate <= 1:
-            raise bad_value("landing_rate", self.landing_rate, "a fraction in (0, 1]")
+        if not (math.isfinite(self.gust_tau) and self.gust_tau > 0):
+            raise bad_value("gust_tau", self.gust_tau, "a positive number")
+        check_search(self.max_magnitude, self.tolerance, self.gust_std, self.landing_rate)
         if self.window is not None and not (len(self.window) == 2 and 0 <= self.window[0]
                                             < self.window[1]):
             raise bad_value("window", self.window, "(start, stop) with 0 <= start < stop")
         if self.duration is not None and not (math.isfinite(self.duration)
                                               and self.duration > 0):
             raise bad_value("duration", self.duration, "a positive number of seconds")
+
+
+def check_search(max_magnitude: float, tolerance: float, gust_std: float, landing_rate: float,
+                 *, name: Callable[[str], str] = lambda field: field) -> None:
+    """Check the search's settings before any run, naming each as ``name(field)`` (the command
+    line passes its flags: ``--max-magnitude``).
+
+    The largest magnitude is a wind the scenario accepts (a norm of at most
+    :data:`sim.scenario.MAX_ACCELERATION`, as is the norm ``sqrt(2) gust_std`` of the gust's
+    std); the tolerance is narrower than the search range ``[0, max_magnitude]`` (else the
+    bisection stops at once and reports 0); the landing rate is a fraction in ``(0, 1]``.
+
+    Raises
+    ------
+    ConfigError
+        Naming the first bad setting.
+    """
+    top = MAX_ACCELERATION
+    if not (math.isfinite(max_magnitude) and 0 < max_magnitude <= top):
+        raise bad_value(name("max_magnitude"), max_magnitude,
+                        f"a positive number at most {top:g} m/s^2 (the largest wind a scenario "
+                        "accepts)")
+    if not (math.isfinite(tolerance) and 0 < tolerance < max_magnitude):
+        raise bad_value(name("tolerance"), tolerance,
+                        f"a positive number below {name('max_magnitude')} = {max_magnitude:g} "
+                        f"m/s^2 (the width of the search range [0, {max_magnitude:g}])")
+    gust_top = top / math.sqrt(2.0)
+    if not (math.isfinite(gust_std) and 0 <= gust_std <= gust_top):
+        raise bad_value(name("gust_std"), gust_std,
+                        f"a non-negative number at most {gust_top:.4g} m/s^2 per axis (a gust "
+                        f"std of norm at most {top:g})")
+    if not (math.isfinite(landing_rate) and 0 < landing_rate <= 1):
+        raise bad_value(name("landing_rate"), landing_rate, "a fraction in (0, 1]")
 
 
 def wind_window(scenario: Scenario, config: EnvelopeConfig) -> tuple[float, float]:

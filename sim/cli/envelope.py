@@ -12,7 +12,7 @@ import datetime
 from pathlib import Path
 from typing import Any
 
-from sim.cli.argtypes import int_at_least, positive_float, probability
+from sim.cli.argtypes import float_where, int_at_least, positive_float
 from sim.cli.campaign_cmd import add_executor_args, executor_from, write_json
 
 
@@ -28,11 +28,8 @@ def _window(text: str) -> tuple[float, float]:
     return value
 
 
-def _fraction(text: str) -> float:
-    value = probability(text) if text.strip() not in ("1", "1.0") else 1.0
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"got {text!r}, expected a fraction in (0, 1]")
-    return value
+#: ``--landing-rate``: 1 (every seed lands) is allowed, 0 is not.
+_fraction = float_where(lambda v: 0.0 < v <= 1.0, "a fraction in (0, 1]")
 
 
 def add_envelope(sub: Any) -> None:
@@ -76,6 +73,7 @@ def run_envelope_command(args: argparse.Namespace) -> int:
     from sim.analysis import format_table
     from sim.campaign.envelope import (
         EnvelopeConfig,
+        check_search,
         envelope_table,
         plot_envelope,
         resolve_agent,
@@ -84,6 +82,9 @@ def run_envelope_command(args: argparse.Namespace) -> int:
     from sim.campaign.runs import tqdm_progress
     from sim.scenario import load_scenario
 
+    # the search's flags, named as flags, before the scenario is loaded or anything runs
+    check_search(args.max_magnitude, args.tolerance, args.gust_std, args.landing_rate,
+                 name=lambda field: "--" + field.replace("_", "-"))
     scenario = load_scenario(args.scenario)
     if args.agent:
         agents = tuple(resolve_agent(scenario, a) for a in args.agent)

@@ -124,3 +124,43 @@ def test_the_docs_page_is_generated_from_the_saved_json(tmp_path):
     assert (DOCS / "envelope.md").read_text() == text
     assert (DOCS / "envelope" / "envelope.png").is_file()
     assert plot_envelope(data, tmp_path / "e.png").stat().st_size > 0
+
+
+@pytest.mark.parametrize(("flags", "message"), [
+    (["--max-magnitude", "30"], "--max-magnitude: got 30.0, expected a positive number at most "
+                                "20 m/s^2 (the largest wind a scenario accepts)"),
+    (["--tolerance", "20"], "--tolerance: got 20.0, expected a positive number below "
+                            "--max-magnitude = 16 m/s^2 (the width of the search range [0, 16])"),
+    (["--max-magnitude", "4", "--tolerance", "4"], "--tolerance: got 4.0, expected a positive "
+                                                   "number below --max-magnitude = 4 m/s^2"),
+    (["--gust-std", "15"], "--gust-std: got 15.0, expected a non-negative number at most 14.14"),
+    (["--gust-std", "nan"], "--gust-std: got nan, expected a non-negative number"),
+    (["--landing-rate", "1.5"], "argument --landing-rate: got '1.5', expected a fraction in "
+                                "(0, 1]"),
+    (["--landing-rate", "0"], "argument --landing-rate: got '0', expected a fraction in (0, 1]"),
+])
+def test_envelope_search_flags_are_checked_up_front_naming_the_flag(tmp_path, capsys, flags,
+                                                                    message):
+    """A magnitude above the largest wind a scenario accepts failed deep in the first round,
+    naming wind[0].acceleration; a tolerance as wide as the range [0, max] stopped the
+    bisection at once and reported 0.00 m/s^2; --landing-rate 1 was accepted although its
+    message said [0, 1)."""
+    out = tmp_path / "e"
+    assert main(["envelope", "wind", *flags, "--workers", "1", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"ltv-mpc: error: {message}") and err.count("\n") == 1, err
+    assert not out.exists()
+
+
+def test_the_search_range_and_its_tolerance_are_consistent():
+    from sim.cli import parser
+
+    args = parser().parse_args(["envelope", "wind", "--landing-rate", "1"])
+    assert args.landing_rate == 1.0  # every seed lands: the (0, 1] the message states
+    EnvelopeConfig(agents=(0,), max_magnitude=20.0, tolerance=19.9, landing_rate=1.0)
+    for kwargs, field in (({"max_magnitude": 20.5}, "max_magnitude"),
+                          ({"max_magnitude": 1.5, "tolerance": 1.5}, "tolerance"),
+                          ({"landing_rate": 0.0}, "landing_rate"),
+                          ({"gust_std": 14.2}, "gust_std")):
+        with pytest.raises(ConfigError, match=rf"^{field}: got "):
+            EnvelopeConfig(agents=(0,), **kwargs)
