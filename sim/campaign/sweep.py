@@ -311,6 +311,9 @@ class SweepResult:
     table: list[dict[str, Any]]
     out_dir: Path | None
     recomputed: int = 0
+    #: Damaged parts the resume set aside (``rows/.damaged-part-NNNNNN.parquet``), whose runs
+    #: it computed again.
+    set_aside: tuple[Path, ...] = ()
 
 
 def run_sweep(scenario: Scenario, params: Sequence[SweepParam], seeds: Sequence[int], *,
@@ -392,7 +395,8 @@ def run_sweep(scenario: Scenario, params: Sequence[SweepParam], seeds: Sequence[
     if out is not None:
         results.write_summary(out / "table.json", {"params": config["params"],
                                                    "seeds": config["seeds"], "table": table})
-    return SweepResult(rows=rows, table=table, out_dir=out, recomputed=count if resume else 0)
+    return SweepResult(rows=rows, table=table, out_dir=out, recomputed=count if resume else 0,
+                       set_aside=tuple(store.set_aside) if store is not None else ())
 
 
 def results_json(obj: Any) -> Any:
@@ -403,11 +407,27 @@ def results_json(obj: Any) -> Any:
 
 
 def scenario_of(meta: Mapping[str, Any]) -> tuple[Scenario, list[SweepParam], list[int]]:
-    """The scenario, parameters and seeds stored in a sweep's ``store.json``."""
+    """The scenario, parameters and seeds stored in a sweep's ``store.json``.
+
+    Raises
+    ------
+    ConfigError
+        If the store holds something other than a sweep, or its config is not a sweep's
+        (``scenario``, ``params``, ``seeds``).
+    """
+    if meta.get("kind") != "sweep":
+        raise ConfigError(f"resume: the store holds a {meta.get('kind')!r}, expected a sweep")
     config = meta["config"]
-    s = loads(config["scenario"], source="store.json")
-    params = [SweepParam(path=p, values=tuple(v)) for p, v in config["params"]]
-    return s, params, list(config["seeds"])
+    try:
+        s = loads(config["scenario"], source="store.json")
+        params = [SweepParam(path=p, values=tuple(v)) for p, v in config["params"]]
+        seeds = [int(seed) for seed in config["seeds"]]
+    except ConfigError:
+        raise
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ConfigError(f"store.json: got a damaged sweep config ({type(exc).__name__}: "
+                          f"{exc}), expected its scenario, params and seeds") from None
+    return s, params, seeds
 
 
 # -- plots -----------------------------------------------------------------------------------

@@ -84,6 +84,9 @@ def run_sweep_command(args: argparse.Namespace) -> int:
         result = run_sweep(scenario, params, seeds, out_dir=out, executor=executor,
                            progress=not args.quiet, resume=args.resume is not None,
                            save_trajectories=args.save_trajectories)
+    for part in result.set_aside:
+        print(f"ltv-mpc: note: {part.relative_to(out)} was damaged: set aside, its runs "
+              "computed again", file=sys.stderr)
     paths = [p.path for p in params]
     if not args.no_plots:
         plot_sweep(result.table, paths, out / "sweep.png")

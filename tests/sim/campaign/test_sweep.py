@@ -113,3 +113,30 @@ def test_a_wind_sweep_lands_without_wind_and_renegotiates_more_with_it(tmp_path,
                                         parse_param("duration=12")], [0], out_dir=out,
                       resume=True, executor=SerialExecutor())
     assert again.recomputed == 0 and again.table == table
+
+
+@pytest.mark.slow
+def test_sweep_resume_sets_a_truncated_part_aside_and_computes_its_runs_again(tmp_path,
+                                                                              capsys):
+    out = tmp_path / "s"
+    argv = ["--workers", "1", "--quiet", "--no-plots", "--json", "-"]
+    assert main(["sweep", "nominal", "--param", "duration=4,5", "--out", str(out), *argv]) == 0
+    table = json.loads(capsys.readouterr().out)["table"]
+    assert [p["landing_rate"] for p in table] == [1.0, 1.0]
+    part = out / "rows" / "part-000000.parquet"
+    part.write_bytes(part.read_bytes()[:-8])
+    assert main(["sweep", "--resume", str(out), *argv]) == 0
+    captured = capsys.readouterr()
+    assert captured.err == ("ltv-mpc: note: rows/.damaged-part-000000.parquet was damaged: set "
+                            "aside, its runs computed again\n")
+    def untimed(points):
+        return [{k: v for k, v in p.items() if k != "worst_step_ms"} for p in points]
+
+    # the recomputed runs are the runs they were (seeded), step times aside
+    assert untimed(json.loads(captured.out)["table"]) == untimed(table)
+    assert len(load_campaign(out)) == 2
+    (out / "store.json").write_text(json.dumps({"kind": "campaign", "config": {},
+                                                "columns": {"run": "int64", "seed": "int64"}}))
+    assert main(["sweep", "--resume", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err == "ltv-mpc: error: resume: the store holds a 'campaign', expected a sweep\n"
