@@ -35,9 +35,9 @@ from ltv_mpc.solvers.base import BackendInfo, SolveResult, SolveStatus, checked
 from ltv_mpc.solvers.osqp_ import DEFAULT_SETTINGS, OSQP_INFTY, OsqpBackend
 
 #: Settings of the interior point: stopping tolerance ``eps`` (dual residual relative to
-#: ``1 + ||q||``, primal to ``1 + ||bounds||``, mean complementarity absolute), ``max_iter``,
-#: the static regularization ``delta`` of the KKT matrix, and the start: slacks at least
-#: ``initial_slack``, multipliers ``initial_dual``.
+#: ``1 + ||q||``, primal to ``1 + max(||b_eq||, ||A z||)``, mean complementarity absolute),
+#: ``max_iter``, the static regularization ``delta`` of the KKT matrix, and the start: slacks
+#: at least ``initial_slack``, multipliers centred on ``initial_slack * initial_dual``.
 IPM_DEFAULTS: dict[str, Any] = {"eps": 1e-6, "max_iter": 50, "delta": 1e-9,
                                 "initial_slack": 1.0, "initial_dual": 10.0}
 

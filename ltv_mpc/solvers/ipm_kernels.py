@@ -232,9 +232,10 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
 
     ``y_out`` (m,) gets the multipliers of the rows of ``A`` in OSQP's sign convention
     (positive on an active upper bound). The iteration stops when the dual residual is at most
-    ``eps (1 + ||q||_inf)``, the primal residual at most ``eps (1 + ||b||_inf)`` and the mean
+    ``eps (1 + ||q||_inf)``, the primal residual at most ``eps (1 + max(||b_eq||_inf,
+    ||A x||_inf))`` (as OSQP's, relative to the row values, not to a far bound) and the mean
     complementarity at most ``eps``. The slacks start at ``max(their value at x, t0)`` and the
-    multipliers at ``z0``. ``Vm`` (16, m), ``Vn`` (2, n), ``Ve`` (3, ne) and ``b`` (n + ne) are
+    multipliers centred, ``z = z0 t0 / t``. ``Vm`` (16, m), ``Vn`` (2, n), ``Ve`` (3, ne) and ``b`` (n + ne) are
     scratch. Returns ``(status, iterations)``, ``status`` one of :data:`SOLVED`,
     :data:`MAX_ITER`, :data:`NUMERICAL`, :data:`BAD_DATA`.
 
@@ -262,13 +263,15 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
     for r in range(m):
         tu[r] = zu[r] = tl[r] = zl[r] = 0.0
         dtu[r] = dzu[r] = dtl[r] = dzl[r] = 0.0
+        # slacks at least t0, multipliers centred: t z = t0 z0 on every row (a far bound, a
+        # large slack, starts with a small multiplier)
         if hu[r]:
             tu[r] = max(u[r] - ax[r], t0)
-            zu[r] = z0
+            zu[r] = z0 * t0 / tu[r]
             nc += 1
         if hl[r]:
             tl[r] = max(ax[r] - l[r], t0)
-            zl[r] = z0
+            zl[r] = z0 * t0 / tl[r]
             nc += 1
     for e in range(ne):
         y[e] = 0.0
@@ -283,15 +286,10 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
     q_norm = 0.0
     for j in range(n):
         q_norm = max(q_norm, abs(q[j]))
-    b_norm = 0.0
+    b_norm = 0.0  # the equalities' right-hand side (a far inequality bound does not count)
     for r in range(m):
         if is_eq[r]:
             b_norm = max(b_norm, abs(l[r]))
-        else:
-            if hu[r]:
-                b_norm = max(b_norm, abs(u[r]))
-            if hl[r]:
-                b_norm = max(b_norm, abs(l[r]))
     status = MAX_ITER
     it = 0
     while True:
@@ -325,7 +323,9 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
             res_d = max(res_d, abs(rd[j]))
         res_p = 0.0
         mu = 0.0
+        ax_norm = 0.0
         for r in range(m):
+            ax_norm = max(ax_norm, abs(ax[r]))
             if is_eq[r]:
                 re[eq_index[r]] = ax[r] - l[r]
                 res_p = max(res_p, abs(ax[r] - l[r]))
@@ -345,7 +345,8 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
         if not (res_d == res_d and res_p == res_p and mu == mu):
             status = NUMERICAL
             break
-        if res_d <= eps * (1.0 + q_norm) and res_p <= eps * (1.0 + b_norm) and mu <= eps:
+        if (res_d <= eps * (1.0 + q_norm) and res_p <= eps * (1.0 + max(b_norm, ax_norm))
+                and mu <= eps):
             status = SOLVED
             break
         if it >= max_iter:

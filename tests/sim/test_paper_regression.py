@@ -7,10 +7,8 @@ messages, rendezvous and touchdown times (exact: they are sample times), the lan
 controller's arithmetic, which moves the offset by less than 1e-9 m).
 
 The built-in scenarios now run the default backend, ``osqp_ipm``: OSQP, and the interior point
-for the QPs OSQP does not solve within its iteration budget. It solves those (theta moving, in
-``wind``) to 1e-6 where OSQP stopped at its ``eps_rel = 1e-3``, and the landing offset moves by
-up to 2 mm (issue 15's tolerance for the paper's results: "landing offset within 2 mm"); the
-rest must not move.
+for the QPs OSQP does not solve within its iteration budget (theta moving, in ``wind``). Its
+runs must keep the same figures, the offset within the same 1 mm.
 """
 
 from __future__ import annotations
@@ -28,12 +26,8 @@ REFERENCE = {
 }
 
 
-#: solver: tolerance on the landing offset, m
-OFFSET_TOLERANCE = {"osqp": 1e-3, "osqp_ipm": 2e-3}
-
-
 @pytest.mark.slow
-@pytest.mark.parametrize("solver", sorted(OFFSET_TOLERANCE))
+@pytest.mark.parametrize("solver", ["osqp", "osqp_ipm"])
 @pytest.mark.parametrize("name", sorted(REFERENCE))
 def test_paper_scenario_unchanged(name: str, solver: str) -> None:
     scenario = builtin(name)
@@ -43,4 +37,4 @@ def test_paper_scenario_unchanged(name: str, solver: str) -> None:
     assert (s["theta_updates"], s["messages_sent"]) == (updates, messages)
     assert s["rendezvous"] and s["rendezvous_time"] == pytest.approx(rendezvous, abs=1e-9)
     assert s["landed"] and s["touchdown_time"] == pytest.approx(touchdown, abs=1e-9)
-    assert s["landing_offset_xy"] == pytest.approx(offset, abs=OFFSET_TOLERANCE[solver])
+    assert s["landing_offset_xy"] == pytest.approx(offset, abs=1e-3)

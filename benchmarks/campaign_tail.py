@@ -1,0 +1,129 @@
+"""The landers' step times over the campaign's gusts, backend against backend, run by run.
+
+Issue 16 asks for its tail figures (the quadcopter's worst step and p99 per run, the median)
+also over the ``campaign``'s random scenarios, not only over ``wind``. This draws the
+campaign's scenarios (``sim.campaign.draw_scenario``, the same as ``ltv-mpc campaign --seed``)
+and keeps those with a wind and no injected solver fault (faults make steps fail on purpose;
+their fallbacks say nothing about the solver). Each kept run is simulated once per backend,
+the backends interleaved run by run, with BLAS and OpenMP pinned to one thread. Per run and
+lander it records the median, p99 and maximum of the lander's step times (the first step, the
+cold start, left out), and whether it landed and after how many theta updates.
+
+Usage::
+
+    python -m benchmarks.campaign_tail [--runs 100] [--seed 0] [--backends osqp_ipm,osqp]
+                                       [--json FILE]
+
+It prints, per backend, the median over the runs of each statistic, the share of runs whose
+worst step is within 2.5 ms and whose p99 is within 1.5 ms (issue 16's targets; one run is
+one sample, so a preempted step counts), and the landing figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sim.bench.blocks import writable
+
+#: Issue 16's targets, in milliseconds.
+MAX_MS, P99_MS = 2.5, 1.5
+
+
+def run_once(scenario: Any, backend: str) -> dict[str, Any]:
+    """One run of ``scenario`` on ``backend``: the landers' step statistics and outcome."""
+    from sim.runner import run_scenario
+
+    result = run_scenario(scenario, solver=backend)
+    landers = [i for i, a in enumerate(result.log.agents)
+               if scenario.agents[i].model().role == "lander"]
+    out = []
+    for i in landers:
+        t = np.asarray(result.log.agents[i].timing.agent, dtype=float)[1:]
+        out.append({"median": float(np.median(t)), "p99": float(np.percentile(t, 99)),
+                    "max": float(np.max(t))})
+    s = result.summary
+    return {"landers": out, "landed": bool(s["landed"]), "theta_updates": s["theta_updates"],
+            "fallback_steps": s["fallback_steps"]}
+
+
+def summarize(rows: list[dict[str, Any]], backend: str) -> dict[str, Any]:
+    """Medians over the runs, the shares within the targets, the landings."""
+    stats = [lander for r in rows for lander in r[backend]["landers"]]
+    med = {k: float(np.median([x[k] for x in stats])) for k in ("median", "p99", "max")}
+    return {"backend": backend, "landers": len(stats), "median_of": med,
+            "worst_of_max": float(np.max([x["max"] for x in stats])),
+            "share_max_within": float(np.mean([x["max"] <= MAX_MS for x in stats])),
+            "share_p99_within": float(np.mean([x["p99"] <= P99_MS for x in stats])),
+            "landed": int(sum(r[backend]["landed"] for r in rows)), "runs": len(rows),
+            "fallback_steps": int(sum(r[backend]["fallback_steps"] for r in rows))}
+
+
+def _fail(message: str) -> int:
+    print(f"python -m benchmarks.campaign_tail: {message}", file=sys.stderr)
+    return 2
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Draw, run, print (and save) the comparison."""
+    from ltv_mpc import available_backends
+    from sim.bench.threads import pinned_threads
+    from sim.campaign import CampaignConfig
+    from sim.campaign.core import draw_scenario
+
+    p = argparse.ArgumentParser(prog="python -m benchmarks.campaign_tail", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--runs", type=int, default=100,
+                   help="campaign runs to draw (default 100); those with a wind and no fault "
+                        "are run")
+    p.add_argument("--seed", type=int, default=0, help="campaign seed (default 0)")
+    p.add_argument("--backends", default="osqp_ipm,osqp",
+                   help="comma-separated (default osqp_ipm,osqp)")
+    p.add_argument("--json", type=Path, help="save the rows and the summaries here")
+    args = p.parse_args(argv)
+    if args.runs < 1:
+        return _fail(f"--runs: got {args.runs}, expected an integer >= 1")
+    if args.seed < 0:
+        return _fail(f"--seed: got {args.seed}, expected an integer >= 0")
+    backends = [b for b in args.backends.split(",") if b]
+    unknown = [b for b in backends if b not in available_backends()]
+    if unknown or not backends:
+        return _fail(f"--backends: got {args.backends!r}, expected installed backends among "
+                     f"{', '.join(available_backends())}")
+    problem = None if args.json is None else writable(args.json)
+    if problem is not None:
+        return _fail(f"--json: {problem}")
+    config = CampaignConfig(runs=args.runs, seed=args.seed)
+    kept = [(k, s) for k in range(args.runs)
+            if (s := draw_scenario(config, k)).winds and s.faults is None]
+    rows: list[dict[str, Any]] = []
+    with pinned_threads(1):
+        for _, scenario in kept[:1]:  # compile and fill the caches before any timing
+            for b in backends:
+                run_once(scenario, b)
+        for j, (k, scenario) in enumerate(kept):
+            order = backends if j % 2 == 0 else backends[::-1]
+            rows.append({"run": k, **{b: run_once(scenario, b) for b in order}})
+    summaries = [summarize(rows, b) for b in backends]
+    for sm in summaries:
+        m = sm["median_of"]
+        print(f"{sm['backend']:10s} {sm['runs']} runs ({sm['landers']} landers): medians over "
+              f"the runs of the lander's median / p99 / max step {m['median']:.3f} / "
+              f"{m['p99']:.2f} / {m['max']:.2f} ms; worst {sm['worst_of_max']:.2f} ms; "
+              f"max <= {MAX_MS} ms in {100 * sm['share_max_within']:.0f} %, p99 <= {P99_MS} ms "
+              f"in {100 * sm['share_p99_within']:.0f} % of the runs; landed {sm['landed']}/"
+              f"{sm['runs']}, {sm['fallback_steps']} fallback steps")
+    if args.json is not None:
+        args.json.write_text(json.dumps({"seed": args.seed, "drawn": args.runs,
+                                         "summaries": summaries, "rows": rows}, indent=1)
+                             + "\n", encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
