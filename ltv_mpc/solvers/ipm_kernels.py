@@ -235,8 +235,8 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
     ``eps (1 + ||q||_inf)``, the primal residual at most ``eps (1 + max(||b_eq||_inf,
     ||A x||_inf))`` (as OSQP's, relative to the row values, not to a far bound) and the mean
     complementarity at most ``eps``. The slacks start at ``max(their value at x, t0)`` and the
-    multipliers centred, ``z = z0 t0 / t``. ``Vm`` (16, m), ``Vn`` (2, n), ``Ve`` (3, ne) and ``b`` (n + ne) are
-    scratch. Returns ``(status, iterations)``, ``status`` one of :data:`SOLVED`,
+    multipliers centred, ``z = z0 t0 / t``. ``Vm`` (16, m), ``Vn`` (2, n), ``Ve`` (3, ne) and
+    ``b`` (n + ne) are scratch. Returns ``(status, iterations)``, ``status`` one of :data:`SOLVED`,
     :data:`MAX_ITER`, :data:`NUMERICAL`, :data:`BAD_DATA`.
 
     With ``soc_on`` one convex constraint more, the terminal ellipsoid taken exactly:

@@ -228,3 +228,19 @@ def test_the_interior_point_compiles_once_and_the_next_process_loads_it(tmp_path
     np.testing.assert_allclose(runs[0]["x"], [0.2, 0.8], atol=1e-7)
     assert runs[0]["misses"] > 0
     assert runs[1]["misses"] == 0 and runs[1]["hits"] == 3 and runs[1]["x"] == runs[0]["x"]
+
+
+def test_a_far_bound_neither_loosens_the_equalities_nor_slows_the_solve():
+    """A row bounded by 1e6 (the controller's "no bound" placeholder of a one-sided state
+    floor) must not make the primal test relative to 1e6, nor dominate the start."""
+    rng = np.random.default_rng(3)
+    P, q, A, lo, hi, eq = random_qp(rng)
+    lo2, hi2 = lo.copy(), hi.copy()
+    free = ~eq & ~np.isfinite(hi)
+    hi2[free] = 1e6  # far upper bounds on the rows bounded below only
+    base, far = solve_structure(P, q, A, lo, hi, eq), solve_structure(P, q, A, lo2, hi2, eq)
+    assert base[0] == far[0] == kern.SOLVED
+    ax = A @ far[2]
+    assert np.max(np.abs(ax[eq] - lo[eq])) < 1e-6 * (1 + np.max(np.abs(ax)))
+    assert far[1] <= base[1] + 3  # about the same iterations
+    np.testing.assert_allclose(far[2], base[2], atol=1e-5)
