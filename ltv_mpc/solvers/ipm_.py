@@ -38,7 +38,7 @@ from ltv_mpc.solvers.osqp_ import DEFAULT_SETTINGS, OSQP_INFTY, OsqpBackend
 #: ``1 + ||q||``, primal to ``1 + max(||b_eq||, ||A z||)``, mean complementarity absolute),
 #: ``max_iter``, the static regularization ``delta`` of the KKT matrix, and the start: slacks
 #: at least ``initial_slack``, multipliers centred on ``initial_slack * initial_dual``.
-IPM_DEFAULTS: dict[str, Any] = {"eps": 1e-6, "max_iter": 50, "delta": 1e-9,
+IPM_DEFAULTS: dict[str, Any] = {"eps": 1e-6, "max_iter": 30, "delta": 1e-9,
                                 "initial_slack": 1.0, "initial_dual": 10.0}
 
 #: The hybrid's own setting: OSQP's iteration budget before the interior point takes over.
@@ -313,6 +313,9 @@ class InteriorPoint:
         self._y, self._x = np.zeros(lay.m), np.zeros(lay.n)
         self._l, self._u = np.zeros(lay.m), np.zeros(lay.m)
         self._c = np.zeros(lay.nx)
+        # load (or compile) the kernel now, not at the first QP OSQP leaves unsolved
+        self._call(problem, problem.q, np.maximum(problem.l, -OSQP_INFTY),
+                   np.minimum(problem.u, OSQP_INFTY), 0)
 
     def solve(self, problem: QPProblem, q: FloatArray, l: FloatArray, u: FloatArray,
               x0: FloatArray | None, origin: FloatArray | None = None,
@@ -330,7 +333,8 @@ class InteriorPoint:
         lay = problem.layout
         ell = problem.terminal_ellipsoid
         alpha = 0.0
-        if self._exact and ell is not None:
+        exact = self._exact and ell is not None
+        if exact and ell is not None:
             self._l[:], self._u[:] = l, u
             self._l[lay.rows_term], self._u[lay.rows_term] = -OSQP_INFTY, OSQP_INFTY
             l, u = self._l, self._u
@@ -339,11 +343,18 @@ class InteriorPoint:
             if origin is not None:
                 self._c -= origin[lay.x_cols[-1]]
                 alpha += float(origin[lay.s_col])
-        status, iterations = self._kernel(
-            lay.P.data, lay.A.data, q, l, u, x, self._y, int(s["max_iter"]), float(s["eps"]),
-            float(s["delta"]), float(s["initial_slack"]), float(s["initial_dual"]),
-            self._exact, self._c, alpha)
+        status, iterations = self._call(problem, q, l, u, int(s["max_iter"]), exact, alpha)
         return int(status), int(iterations), x.copy(), self._y.copy()
+
+    def _call(self, problem: QPProblem, q: FloatArray, l: FloatArray, u: FloatArray,
+              max_iter: int, exact: bool = False, alpha: float = 0.0) -> tuple[int, int]:
+        assert self._kernel is not None
+        s, lay = self.settings, problem.layout
+        status, iterations = self._kernel(
+            lay.P.data, lay.A.data, q, l, u, self._x, self._y, max_iter, float(s["eps"]),
+            float(s["delta"]), float(s["initial_slack"]), float(s["initial_dual"]),
+            exact, self._c, alpha)
+        return int(status), int(iterations)
 
 
 class IpmBackend:
@@ -434,6 +445,7 @@ class HybridBackend(OsqpBackend):
         self.settings = {**self.settings, **own, "osqp_max_iter": osqp_max_iter,
                          "ipm": _settings(ipm, IPM_DEFAULTS)}
         self._ipm = InteriorPoint(self.settings["ipm"])
+        self._deadline: float | None = None
         self.ipm_solves = 0
 
     def _new_solver(self, problem: QPProblem) -> Any:
@@ -454,49 +466,76 @@ class HybridBackend(OsqpBackend):
         """OSQP's (the larger of the two)."""
         return super().bound_margin(scale)
 
+    def set_time_limit(self, seconds: float | None) -> None:
+        """Limit the next solves to ``seconds`` from now; ``None``: no limit.
+
+        OSQP gets the limit; the interior point does not start past it (it checks no clock
+        while it iterates: a step can overrun the deadline by one interior-point solve, which
+        :class:`~ltv_mpc.solvers.budget.BudgetedBackend` then counts as a time limit), and OSQP
+        continued after it gets what is left.
+        """
+        super().set_time_limit(seconds)
+        self._deadline = None if seconds is None else time.perf_counter() + float(seconds)
+
+    def _budget(self) -> int:
+        return min(int(self.settings["admm_budget"]), int(self.settings["osqp_max_iter"]))
+
     def solve(self) -> SolveResult:
-        """OSQP within its budget; the interior point when OSQP stops unsolved; and should
-        the interior point fail too, OSQP on from its own iterate up to ``osqp_max_iter``."""
+        """OSQP within its budget; the interior point when OSQP stops there unsolved (at the
+        iteration limit, or only "solved inaccurate", or with an inaccurate infeasibility
+        verdict); and should the interior point fail too, OSQP on from its own iterate up to
+        ``osqp_max_iter`` (or, after an infeasibility verdict, that verdict)."""
         start = time.perf_counter()
         first = super().solve()
-        if first.status is not SolveStatus.MAX_ITERATIONS or self._problem is None:
+        handed = (first.status is not SolveStatus.SOLVED and first.iterations >= self._budget()
+                  and first.status is not SolveStatus.TIME_LIMIT and first.status is not
+                  SolveStatus.FAILED)
+        if not handed or self._problem is None:
             return first
+        if self._deadline is not None and time.perf_counter() >= self._deadline:
+            return first  # the budget is spent: no interior point (the status is not SOLVED)
+        t_ipm = time.perf_counter()
         code, iterations, x, y = self._ipm.solve(self._problem, self._q_sent, self._l,
                                                  self._u, None,
                                                  self._origin if self._shifted else None)
+        ipm_ms = 1e3 * (time.perf_counter() - t_ipm)
         self.ipm_solves += 1
         status, raw = _STATUS[code]
         if self._shifted:
             x += self._origin
         if not checked(status, x).usable:
-            return self._admm_on(first, iterations, raw, start)
-        self.warm_start(x, y)  # OSQP's next solve starts from the interior point's
+            if first.status in (SolveStatus.PRIMAL_INFEASIBLE, SolveStatus.DUAL_INFEASIBLE):
+                return first  # the interior point does not contradict OSQP's verdict
+            return self._admm_on(first, iterations, raw, start, ipm_ms)
         return SolveResult(status=SolveStatus.SOLVED, x=x, y=y,
                            iterations=max(first.iterations, 0) + iterations,
                            solve_ms=1e3 * (time.perf_counter() - start),
                            raw_status=f"interior point after {first.iterations} ADMM "
-                                      f"iterations: {raw}", solver_ms=first.solver_ms)
+                                      f"iterations: {raw}", solver_ms=first.solver_ms + ipm_ms)
 
     def _admm_on(self, first: SolveResult, ipm_iterations: int, ipm_raw: str,
-                 start: float) -> SolveResult:
-        """OSQP continued warm from its last iterate with the rest of ``osqp_max_iter``."""
+                 start: float, ipm_ms: float) -> SolveResult:
+        """OSQP continued warm from its last iterate with the rest of ``osqp_max_iter`` (and of
+        the time limit)."""
         rest = int(self.settings["osqp_max_iter"]) - max(first.iterations, 0)
-        if rest <= 0:
+        left = None if self._deadline is None else self._deadline - time.perf_counter()
+        if rest <= 0 or (left is not None and left <= 0.0):
             return first
         self._set_max_iter(rest)
+        if left is not None:
+            OsqpBackend.set_time_limit(self, left)
         try:
             if first.x is not None:
                 self.warm_start(first.x, first.y)
             again = super().solve()
         finally:
-            self._set_max_iter(min(int(self.settings["admm_budget"]),
-                                   int(self.settings["osqp_max_iter"])))
+            self._set_max_iter(self._budget())
         return SolveResult(status=again.status, x=again.x, y=again.y,
                            iterations=max(first.iterations, 0) + ipm_iterations
                            + max(again.iterations, 0),
                            solve_ms=1e3 * (time.perf_counter() - start),
                            raw_status=f"interior point: {ipm_raw}; ADMM on: {again.raw_status}",
-                           solver_ms=first.solver_ms + again.solver_ms)
+                           solver_ms=first.solver_ms + ipm_ms + again.solver_ms)
 
     def _set_max_iter(self, max_iter: int) -> None:
         assert self._solver is not None

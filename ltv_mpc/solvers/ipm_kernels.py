@@ -28,6 +28,10 @@ BIG = 1e20
 #: ``ipm_solve`` status codes.
 SOLVED, MAX_ITER, NUMERICAL, BAD_DATA = 1, 0, 2, 3
 
+#: Dynamic regularization of the LDL^T: a pivot below ``PIVOT_EPS`` (or of the wrong sign) is
+#: replaced by ``PIVOT_DELTA`` with its block's sign (Clarabel's defaults).
+PIVOT_EPS, PIVOT_DELTA = 1e-13, 2e-7
+
 
 @njit(cache=True)
 def etree(N: int, Kp: Any, Ki: Any, parent: Any, Lnz: Any, work: Any) -> None:
@@ -86,7 +90,8 @@ def factor(N: int, Kp: Any, Ki: Any, Kx: Any, Lp: Any, Li: Any, Lx: Any, D: Any,
     Row ``k`` of ``L`` has the columns ``rc[rp[k]:rp[k+1]]`` (increasing) stored at
     ``rpos[...]`` of ``Lx``. A pivot of the wrong sign for its block (``sign``: +1 for a
     variable, -1 for an equality's multiplier), or smaller than ``delta``, is replaced by
-    ``sign * delta`` (dynamic regularization). Returns the number of pivots replaced.
+    ``sign * PIVOT_DELTA`` (dynamic regularization, Clarabel's defaults). Returns the number of
+    pivots replaced.
     """
     replaced = 0
     for k in range(N):
@@ -108,7 +113,7 @@ def factor(N: int, Kp: Any, Ki: Any, Kx: Any, Lp: Any, Li: Any, Lx: Any, D: Any,
             Lx[pt] = lv
             d -= yc * lv
         if d * sign[k] < delta:
-            d = sign[k] * delta
+            d = sign[k] * PIVOT_DELTA
             replaced += 1
         D[k] = d
         Dinv[k] = 1.0 / d
@@ -281,7 +286,7 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
     rho = 1.0
     if soc_on:
         tc = max(-_soc_value(x, soc_cols, soc_s, soc_Lt, soc_c, soc_alpha, sw), t0)
-        lc = z0
+        lc = z0 * t0 / tc
         nc += 1
     q_norm = 0.0
     for j in range(n):
@@ -384,7 +389,7 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
                 Kx[soc_pos[k_soc, k_soc]] += ratio
         for k in range(N):
             b[k] = 0.0
-        factor(N, Kp, Ki, Kx, Lp, Li, Lx, D, Dinv, rp, rc, rpos, sign, 1e-3 * delta, b)
+        factor(N, Kp, Ki, Kx, Lp, Li, Lx, D, Dinv, rp, rc, rpos, sign, PIVOT_EPS, b)
         # predictor (sigma = 0), then the corrector with Mehrotra's centring and second order
         sigma_mu = 0.0
         alpha = 1.0

@@ -244,3 +244,50 @@ def test_a_far_bound_neither_loosens_the_equalities_nor_slows_the_solve():
     assert np.max(np.abs(ax[eq] - lo[eq])) < 1e-6 * (1 + np.max(np.abs(ax)))
     assert far[1] <= base[1] + 3  # about the same iterations
     np.testing.assert_allclose(far[2], base[2], atol=1e-5)
+
+
+def _osqp_stops_with(monkeypatch, status, iterations):
+    """OSQP's solve, replaced by one that stops at ``status`` after ``iterations``."""
+    from ltv_mpc.solvers.base import SolveResult
+    from ltv_mpc.solvers.osqp_ import OsqpBackend
+
+    real = OsqpBackend.solve
+
+    def stopped(self):
+        result = real(self)
+        return SolveResult(status=status, x=result.x, y=result.y, iterations=iterations,
+                           solve_ms=result.solve_ms, raw_status=status.value,
+                           solver_ms=result.solver_ms)
+
+    monkeypatch.setattr(OsqpBackend, "solve", stopped)
+
+
+@pytest.mark.parametrize("status", [SolveStatus.SOLVED_INACCURATE, SolveStatus.MAX_ITERATIONS])
+def test_an_inaccurate_stop_at_the_budget_goes_to_the_interior_point(quad_setup, monkeypatch,
+                                                                      status):
+    """OSQP at its iteration limit may call a QP "solved inaccurate" (ten times its
+    tolerances): the hybrid does not accept that either."""
+    hybrid = mpc(quad_setup, "osqp_ipm")
+    _osqp_stops_with(monkeypatch, status, 10)
+    plan = hybrid.solve(X0, THETA)
+    assert hybrid.backend.ipm_solves >= 1 and plan.status is SolveStatus.SOLVED
+
+
+def test_an_infeasibility_verdict_stands_when_the_interior_point_fails(quad_setup, monkeypatch):
+    hybrid = mpc(quad_setup, "osqp_ipm", solver_settings={"ipm": {"max_iter": 1}},
+                 options={"state_bounds": "hard"})
+    _osqp_stops_with(monkeypatch, SolveStatus.PRIMAL_INFEASIBLE, 10)
+    result = hybrid.backend.solve()
+    assert hybrid.backend.ipm_solves == 1 and result.status is SolveStatus.PRIMAL_INFEASIBLE
+    assert result.iterations == 10  # no ADMM after the verdict
+
+
+def test_no_interior_point_past_the_deadline(quad_setup, monkeypatch):
+    hybrid = mpc(quad_setup, "osqp_ipm")
+    _osqp_stops_with(monkeypatch, SolveStatus.MAX_ITERATIONS, 10)
+    hybrid.backend.set_time_limit(0.0)
+    result = hybrid.backend.solve()
+    assert hybrid.backend.ipm_solves == 0 and not result.status.usable
+    hybrid.backend.set_time_limit(None)
+    assert hybrid.backend.solve().status is SolveStatus.SOLVED
+    assert hybrid.backend.ipm_solves == 1

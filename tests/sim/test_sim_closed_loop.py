@@ -132,7 +132,8 @@ def test_solver_settings_reach_every_agent():
     assert capped.summary["fallback_steps"] > 0
     assert run_scenario(short, solver="osqp").summary["fallback_steps"] == 0
     # the default hybrid hands the QPs OSQP leaves unsolved to its interior point
-    assert run_scenario(short, solver_settings={"max_iter": 1}).summary["fallback_steps"] == 0
+    assert run_scenario(short, solver="osqp_ipm",
+                        solver_settings={"max_iter": 1}).summary["fallback_steps"] == 0
     for solver in ("osqp", "osqp_ipm"):
         with pytest.raises(ConfigError, match="solver_settings"):
             run_scenario(short, solver=solver, solver_settings={"not_an_osqp_setting": 1})
