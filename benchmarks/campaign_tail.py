@@ -11,7 +11,7 @@ cold start, left out), and whether it landed and after how many theta updates.
 
 Usage::
 
-    python -m benchmarks.campaign_tail [--runs 100] [--seed 0] [--backends osqp_ipm,osqp]
+    python -m benchmarks.campaign_tail [--runs 100] [--seed 0] [--backends osqp,ipm,osqp_ipm]
                                        [--json FILE]
 
 It prints, per backend, the median over the runs of each statistic, the share of runs whose
@@ -82,8 +82,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="campaign runs to draw (default 100); those with a wind and no fault "
                         "are run")
     p.add_argument("--seed", type=int, default=0, help="campaign seed (default 0)")
-    p.add_argument("--backends", default="osqp_ipm,osqp",
-                   help="comma-separated (default osqp_ipm,osqp)")
+    p.add_argument("--backends", default="osqp,ipm,osqp_ipm",
+                   help="comma-separated (default osqp,ipm,osqp_ipm)")
     p.add_argument("--json", type=Path, help="save the rows and the summaries here")
     args = p.parse_args(argv)
     if args.runs < 1:

@@ -17,7 +17,7 @@ time is measured.
 
 Usage::
 
-    python -m benchmarks.far_starts [--backends osqp_ipm,osqp,clarabel] [--steps 40] [--json FILE]
+    python -m benchmarks.far_starts [--backends osqp,ipm,osqp_ipm,clarabel] [--steps 40] [--json FILE]
     python -m benchmarks.far_starts --render FILE docs/tuning.md
 """
 
@@ -152,8 +152,8 @@ def main(argv: list[str] | None = None) -> int:
 
     p = argparse.ArgumentParser(prog="python -m benchmarks.far_starts", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--backends", default="osqp_ipm,osqp,clarabel",
-                   help="comma-separated (default: osqp_ipm,osqp,clarabel)")
+    p.add_argument("--backends", default="osqp,ipm,osqp_ipm,clarabel",
+                   help="comma-separated (default: osqp,ipm,osqp_ipm,clarabel)")
     p.add_argument("--steps", type=int, default=40, help="closed-loop steps per run (default 40)")
     p.add_argument("--json", type=Path, help="save the rows here")
     p.add_argument("--render", nargs=2, type=Path, metavar=("JSON", "PAGE"),

@@ -168,10 +168,10 @@ class MPC:
     Q, R
         Stage weights: diagonals (lengths nx, nu) or full matrices, positive definite.
     solver
-        ``"osqp_ipm"`` (default: OSQP, and for a QP it does not solve within 10 iterations an
-        interior point that takes the terminal ellipsoid exactly), ``"osqp"`` (OSQP alone,
-        as in the paper's reproduction), ``"ipm"`` (the interior point alone), ``"clarabel"``
-        (native, exact cones) or any qpsolvers backend name (``"piqp"``, ``"daqp"``, ...).
+        ``"osqp"`` (native, default), ``"ipm"`` (an interior point on the QP's fixed pattern
+        that takes the terminal ellipsoid exactly), ``"osqp_ipm"`` (OSQP, and that interior
+        point for a QP OSQP does not solve within 10 iterations), ``"clarabel"`` (native, exact
+        cones) or any qpsolvers backend name (``"piqp"``, ``"daqp"``, ...).
     terminal
         ``"ellipsoid"`` (default), ``"polytope"`` or ``"none"``.
     terminal_weight

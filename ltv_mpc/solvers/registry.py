@@ -23,10 +23,10 @@ logger = logging.getLogger(__name__)
 #: Extra for the names that are not in the registry: the bundle of the supported solvers.
 ALL_SOLVERS_EXTRA = "solvers"
 
-#: The backend of ``MPC(solver=...)`` and of a scenario without ``solver``: OSQP warm-started,
-#: and for a QP it does not solve within its iteration budget, the interior point
-#: (:mod:`ltv_mpc.solvers.ipm_`; docs/tuning.md, "Cutting the tail").
-DEFAULT_SOLVER = "osqp_ipm"
+#: The backend of ``MPC(solver=...)`` and of a scenario without ``solver``: OSQP, native and
+#: warm-started. ``"ipm"`` and ``"osqp_ipm"`` (:mod:`ltv_mpc.solvers.ipm_`) trade a slower
+#: median step for a shorter worst one (docs/tuning.md, "Cutting the tail").
+DEFAULT_SOLVER = "osqp"
 
 #: Every registered backend by name; the built-ins first, filled at import.
 _REGISTRY: dict[str, BackendInfo] = {

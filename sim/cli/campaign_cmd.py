@@ -93,7 +93,7 @@ def add_campaign(sub: Any) -> None:
     camp.add_argument("--max-landers", type=int_at_least(1),
                       help="most quadcopters per boat, on pads 1 m apart (default 1, at most 4)")
     camp.add_argument("--solver", metavar="NAME",
-                      help="QP backend of every run (default osqp_ipm; `ltv-mpc simulate "
+                      help="QP backend of every run (default osqp; `ltv-mpc simulate "
                            "--solver` takes the same names)")
     camp.add_argument("--save-trajectories", action="store_true",
                       help="also store each run's arrays (trajectories/run-NNNNNN.npz)")

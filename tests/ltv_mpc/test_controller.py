@@ -126,8 +126,8 @@ def test_boat_runs_its_tuned_osqp_settings_and_they_leave_the_closed_loop_unchan
     qm, qQ, qR, qextra = quad_setup
     assert MPC(qm, horizon=3.0, dt=0.1, Q=qQ, R=qR, solver="osqp",
                **qextra).backend.settings == DEFAULT_SETTINGS
-    # the default hybrid's OSQP runs the boat's tuned settings too
-    hybrid = MPC(model, horizon=3.0, dt=0.1, Q=Q, R=R, **extra).backend.settings
+    # the hybrid's OSQP runs the boat's tuned settings too
+    hybrid = MPC(model, horizon=3.0, dt=0.1, Q=Q, R=R, solver="osqp_ipm", **extra).backend.settings
     assert all(hybrid[k] == v for k, v in type(model).solver_settings["osqp_ipm"].items())
     assert dict(type(model).solver_settings["osqp_ipm"]) == dict(tuned)
 

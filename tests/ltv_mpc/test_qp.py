@@ -96,15 +96,15 @@ def test_assembled_qp_equals_dense_reference(which, quad_setup, boat_setup):
     np.testing.assert_allclose(plan.inputs.ravel(), sol[mpc.layout.u_cols.ravel()], atol=1e-4)
 
 
-def test_pattern_never_changes_and_solver_set_up_once(quad_setup):
+@pytest.mark.parametrize("solver", ["osqp", "osqp_ipm"])
+def test_pattern_never_changes_and_solver_set_up_once(quad_setup, solver):
     model, Q, R, extra = quad_setup
-    mpc = MPC(model, horizon=3.0, dt=0.1, Q=Q, R=R, **extra)
+    mpc = MPC(model, horizon=3.0, dt=0.1, Q=Q, R=R, solver=solver, **extra)
     A, P = mpc.layout.A, mpc.layout.P
     before = (A.indptr.copy(), A.indices.copy(), P.indptr.copy(), P.indices.copy())
     data_id = (id(A.data), id(P.data))
     workspace = mpc.backend._solver
-    assert mpc.solver == "osqp_ipm"  # the default: OSQP and the interior point's structure
-    structure = mpc.backend._ipm.structure
+    structure = getattr(getattr(mpc.backend, "_ipm", None), "structure", None)
     x = np.zeros(9)
     x[:3] = [4.0, 2.0, 5.0]
     theta = np.array([-0.67, -0.33, 0.0])
@@ -122,7 +122,8 @@ def test_pattern_never_changes_and_solver_set_up_once(quad_setup):
         np.testing.assert_array_equal(b, a)
     assert (id(A.data), id(P.data)) == data_id  # values were written in place
     assert mpc.backend._solver is workspace  # OSQP workspace set up once
-    assert mpc.backend._ipm.structure is structure  # and the interior point's
+    if solver == "osqp_ipm":  # and the interior point's structure
+        assert structure is not None and mpc.backend._ipm.structure is structure
     assert own >= 30 and changed == own  # the values really did change at every own step
 
 
