@@ -17,7 +17,8 @@ time is measured.
 
 Usage::
 
-    python -m benchmarks.far_starts [--backends osqp,ipm,osqp_ipm,clarabel] [--steps 40] [--json FILE]
+    python -m benchmarks.far_starts [--backends osqp,ipm,osqp_ipm,clarabel] [--steps 40]
+                                    [--json FILE]
     python -m benchmarks.far_starts --render FILE docs/tuning.md
 """
 
