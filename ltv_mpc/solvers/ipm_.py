@@ -38,7 +38,7 @@ from ltv_mpc.solvers.osqp_ import DEFAULT_SETTINGS, OSQP_INFTY, OsqpBackend
 #: ``1 + ||q||``, primal to ``1 + max(||b_eq||, ||A z||)``, mean complementarity absolute),
 #: ``max_iter``, the static regularization ``delta`` of the KKT matrix, and the start: slacks
 #: at least ``initial_slack``, multipliers centred on ``initial_slack * initial_dual``.
-IPM_DEFAULTS: dict[str, Any] = {"eps": 1e-6, "max_iter": 30, "delta": 1e-9,
+IPM_DEFAULTS: dict[str, Any] = {"eps": 1e-6, "max_iter": 80, "delta": 1e-9,
                                 "initial_slack": 1.0, "initial_dual": 10.0}
 
 #: The hybrid's own setting: OSQP's iteration budget before the interior point takes over.

@@ -291,3 +291,15 @@ def test_no_interior_point_past_the_deadline(quad_setup, monkeypatch):
     hybrid.backend.set_time_limit(None)
     assert hybrid.backend.solve().status is SolveStatus.SOLVED
     assert hybrid.backend.ipm_solves == 1
+
+
+@pytest.mark.parametrize("case", ["x1000", "z1000"])
+def test_one_km_from_the_origin_the_interior_point_solves_and_its_plans_keep_the_bounds(case):
+    """Far from the origin the QP's numbers are large (a terminal slack of thousands): the
+    interior point still solves every step within its iteration limit, and its iterates stay
+    inside the bounds (OSQP's own plans exceed them there, docs/tuning.md "Hard bounds")."""
+    from benchmarks.far_starts import run_case
+
+    r = run_case(case, "ipm", False, 12)
+    assert r["fallback_steps"] == 0 and r["not_solved_steps"] == 0
+    assert r["plan_excess"] <= 1e-9 and r["plant_excess"] <= 1e-9
