@@ -312,7 +312,8 @@ class InteriorPoint:
         self._kernel = self.structure.kernel()
         self._y, self._x = np.zeros(lay.m), np.zeros(lay.n)
         self._l, self._u = np.zeros(lay.m), np.zeros(lay.m)
-        self._c = np.zeros(lay.nx)
+        self._c, self._c_origin = np.zeros(lay.nx), np.zeros(lay.nx)
+        self._xN = np.ascontiguousarray(lay.x_cols[-1], dtype=np.int64)
         # load (or compile) the kernel now, not at the first QP OSQP leaves unsolved
         self._call(problem, problem.q, np.maximum(problem.l, -OSQP_INFTY),
                    np.minimum(problem.u, OSQP_INFTY), 0)
@@ -341,7 +342,7 @@ class InteriorPoint:
             self._c[:] = ell.x_bar
             alpha = float(ell.alpha)
             if origin is not None:
-                self._c -= origin[lay.x_cols[-1]]
+                self._c -= np.take(origin, self._xN, out=self._c_origin)
                 alpha += float(origin[lay.s_col])
         status, iterations = self._call(problem, q, l, u, int(s["max_iter"]), exact, alpha)
         return int(status), int(iterations), x.copy(), self._y.copy()
@@ -376,6 +377,7 @@ class IpmBackend:
         self._q, self._l, self._u = np.zeros(0), np.zeros(0), np.zeros(0)
         self._scratch, self._origin = np.zeros(0), np.zeros(0)
         self._x0: FloatArray | None = None
+        self._x0_buffer = np.zeros(0)
 
     def setup(self, problem: QPProblem) -> None:
         """Build the KKT structure and take the current values."""
@@ -383,6 +385,7 @@ class IpmBackend:
         self._q, self._l, self._u = (np.empty_like(problem.q), np.empty_like(problem.l),
                                      np.empty_like(problem.u))
         self._scratch, self._origin = np.empty_like(problem.l), np.zeros_like(problem.q)
+        self._x0_buffer = np.zeros_like(problem.q)
         self._ipm.setup(problem)
         self.update(problem)
 
@@ -399,7 +402,7 @@ class IpmBackend:
 
     def warm_start(self, x: FloatArray, y: FloatArray | None) -> None:
         """Start the next solve's primal at ``x`` (absolute)."""
-        self._x0 = np.subtract(x, self._origin)
+        self._x0 = np.subtract(x, self._origin, out=self._x0_buffer)
 
     def bound_margin(self, scale: float) -> float:
         """``eps (1 + |scale|)``: the primal residual the stopping test accepts."""
