@@ -90,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
         return _fail(f"--runs: got {args.runs}, expected an integer >= 1")
     if args.seed < 0:
         return _fail(f"--seed: got {args.seed}, expected an integer >= 0")
-    backends = [b for b in args.backends.split(",") if b]
+    backends = list(dict.fromkeys(b for b in args.backends.split(",") if b))
     unknown = [b for b in backends if b not in available_backends()]
     if unknown or not backends:
         return _fail(f"--backends: got {args.backends!r}, expected installed backends among "
@@ -101,6 +101,9 @@ def main(argv: list[str] | None = None) -> int:
     config = CampaignConfig(runs=args.runs, seed=args.seed)
     kept = [(k, s) for k in range(args.runs)
             if (s := draw_scenario(config, k)).winds and s.faults is None]
+    if not kept:
+        return _fail(f"--runs: none of the {args.runs} drawn runs has a wind and no fault, "
+                     "expected more runs")
     rows: list[dict[str, Any]] = []
     with pinned_threads(1):
         for _, scenario in kept[:1]:  # compile and fill the caches before any timing

@@ -803,6 +803,8 @@ def _settings_record(backend: Any) -> dict[str, Any] | None:
     def value(v: Any) -> Any:
         if isinstance(v, np.generic):
             v = v.item()
+        if isinstance(v, Mapping):  # a nested mapping (osqp_ipm's interior-point settings)
+            return {str(k): value(x) for k, x in v.items()}
         return v if isinstance(v, plain) else repr(v)
 
     return {str(k): value(v) for k, v in settings.items()}

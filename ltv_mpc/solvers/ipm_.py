@@ -18,6 +18,7 @@ planes or as the inner polytope (``terminal="polytope"``, no re-solves).
 from __future__ import annotations
 
 import hashlib
+import math
 import time
 from collections import OrderedDict
 from collections.abc import Mapping
@@ -266,18 +267,27 @@ def equality_rows(problem: QPProblem) -> np.ndarray:
     return eq
 
 
-def _settings(given: Mapping[str, Any], defaults: Mapping[str, Any]) -> dict[str, Any]:
+def _settings(given: Mapping[str, Any], defaults: Mapping[str, Any],
+              field: str = "solver_settings") -> dict[str, Any]:
+    """``defaults`` overridden by ``given``, each value checked (``field`` names the mapping
+    in the errors)."""
     out = dict(defaults)
     for key, value in given.items():
         if key not in defaults:
-            raise bad_value("solver_settings", key, f"one of {', '.join(defaults)}")
+            raise bad_value(f"{field} key", key, f"one of {', '.join(defaults)}")
         out[key] = value
     for key in ("eps", "delta", "initial_slack", "initial_dual"):
-        if key in out and not (isinstance(out[key], (int, float)) and out[key] > 0):
-            raise bad_value(f"solver_settings[{key!r}]", out[key], "a positive number")
+        if key not in out:
+            continue
+        v = out[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v < math.inf:
+            raise bad_value(f"{field}[{key!r}]", v, "a positive finite number")
     for key in ("max_iter", "admm_budget"):
-        if key in out and not (isinstance(out[key], int) and out[key] >= 1):
-            raise bad_value(f"solver_settings[{key!r}]", out[key], "an integer >= 1")
+        if key not in out:
+            continue
+        v = out[key]
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise bad_value(f"{field}[{key!r}]", v, "an integer >= 1")
     return out
 
 
@@ -445,8 +455,10 @@ class HybridBackend(OsqpBackend):
             raise bad_value("solver_settings['max_iter']", osqp_max_iter, "an integer >= 1")
         budget = min(int(own["admm_budget"]), osqp_max_iter)
         super().__init__(name, {**given, "max_iter": budget})
-        self.settings = {**self.settings, **own, "osqp_max_iter": osqp_max_iter,
-                         "ipm": _settings(ipm, IPM_DEFAULTS)}
+        # the budget in effect (at most OSQP's max_iter), and OSQP's max_iter for the ADMM on
+        self.settings = {**self.settings, **own, "admm_budget": budget,
+                         "osqp_max_iter": osqp_max_iter,
+                         "ipm": _settings(ipm, IPM_DEFAULTS, "solver_settings['ipm']")}
         self._ipm = InteriorPoint(self.settings["ipm"])
         self._deadline: float | None = None
         self.ipm_solves = 0

@@ -148,18 +148,29 @@ def _options_for(kind: str, options: Mapping[str, Any],
 
 
 def _candidate(text: str, index: int) -> dict[str, Any]:
+    """One candidate of the command line (see :data:`USAGE`); ``ConfigError`` when bad."""
+    from ltv_mpc.errors import ConfigError
+
     try:
         value = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise SystemExit(f"candidate {index}: not JSON ({exc})") from None
+        raise ConfigError(f"candidate {index}: not JSON ({exc})") from None
     keys = {"name", "settings", "options", "solver", "terminal"}
-    if not isinstance(value, dict) or set(value) - keys:
-        raise SystemExit(f"candidate {index}: expected an object with keys "
-                         f"{', '.join(sorted(keys))}, got {text!r}")
+    if not isinstance(value, dict):
+        raise ConfigError(f"candidate {index}: got {text!r}, expected a JSON object with keys "
+                          f"among {', '.join(sorted(keys))}")
+    unknown = sorted(set(value) - keys)
+    if unknown:
+        raise ConfigError(f"candidate {index}: got key {unknown[0]!r}, expected one of "
+                          f"{', '.join(sorted(keys))}")
     controller = {k: value[k] for k in ("solver", "terminal") if k in value}
     for key, given in controller.items():
         if not isinstance(given, str):
-            raise SystemExit(f"candidate {index}: {key} must be a string, got {given!r}")
+            raise ConfigError(f"candidate {index}: {key} must be a string, got {given!r}")
+    for key in ("settings", "options"):
+        if not isinstance(value.get(key) or {}, dict):
+            raise ConfigError(f"candidate {index}: {key} must be a JSON object, "
+                              f"got {value[key]!r}")
     return {"name": str(value.get("name") or text), "settings": dict(value.get("settings") or {}),
             "options": dict(value.get("options") or {}), "controller": controller}
 
@@ -241,13 +252,14 @@ def _table(records: Sequence[Mapping[str, Any]]) -> str:
 BEGIN, END = "<!-- tail:begin -->", "<!-- tail:end -->"
 
 
-def render(record: Mapping[str, Any]) -> str:
-    """The saved record's Markdown: the command's table, its scenario and the machine's load."""
+def render(record: Mapping[str, Any], source: str = "docs/results/tail.json") -> str:
+    """The saved record's Markdown: the command's table, its scenario and the machine's load;
+    ``source`` is where the record is saved."""
     load = record.get("load_average")
     load_text = "" if not load else f", load average after the run {load[0]:.2f}"
     return (f"`{record['command']}` ({record['scenario']}, agent {record['agent']}, "
             f"{record['records'][0]['rounds']} rounds interleaved, BLAS and OpenMP pinned to one "
-            f"thread{load_text}; saved in `docs/results/tail.json`):\n\n"
+            f"thread{load_text}; saved in `{source}`):\n\n"
             + _table(record["records"]) + "\n")
 
 
@@ -259,6 +271,7 @@ def _fail(message: str) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m sim.bench.tail [SCENARIO] [--agent KIND] [--rounds R] [--json FILE] CAND...``
     or ``python -m sim.bench.tail --render JSON PAGE``."""
+    from ltv_mpc.errors import LtvMpcError
     from ltv_mpc.models import Quadcopter
     from sim.bench.blocks import render_block, writable
     from sim.bench.threads import pinned_threads
@@ -276,26 +289,37 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="render a saved JSON into the page's marked block and stop")
     args = p.parse_args(argv)
     if args.render:
-        problem = render_block(args.render[0], args.render[1], BEGIN, END, render)
+        source = str(args.render[0])
+        problem = render_block(args.render[0], args.render[1], BEGIN, END,
+                               lambda record: render(record, source))
         return 0 if problem is None else _fail(f"--render: {problem}")
     if not args.candidates:
         return _fail("no candidate: give at least one JSON object ('{}' is the scenario's "
                      "configuration)")
-    candidates = [_candidate(text, i) for i, text in enumerate(args.candidates)]
+    if args.rounds < 1:
+        return _fail(f"--rounds: got {args.rounds}, expected an integer >= 1")
     problem = None if args.json is None else writable(args.json)
     if problem is not None:
         return _fail(f"--json: {problem}")
-    scenario = load_scenario(args.scenario)
-    with pinned_threads(1) as pinning:
-        records = side_by_side(scenario, args.agent, candidates, max(args.rounds, 1))
+    try:
+        candidates = [_candidate(text, i) for i, text in enumerate(args.candidates)]
+        scenario = load_scenario(args.scenario)
+        kinds = [a.kind for a in scenario.agents]
+        if args.agent not in kinds:
+            return _fail(f"--agent: got {args.agent!r}, expected one of the scenario's kinds: "
+                         f"{', '.join(dict.fromkeys(kinds))}")
+        with pinned_threads(1) as pinning:
+            records = side_by_side(scenario, args.agent, candidates, args.rounds)
+    except LtvMpcError as exc:  # a bad candidate, scenario, setting or solver: one line
+        return _fail(str(exc))
     load = os.getloadavg() if hasattr(os, "getloadavg") else None
     print(_table(records))
-    print(f"scenario {scenario.name}, agent {args.agent}, {max(args.rounds, 1)} rounds "
+    print(f"scenario {scenario.name}, agent {args.agent}, {args.rounds} rounds "
           f"interleaved, threads pinned, load average after {load}")
     if args.json:
         command = "python -m sim.bench.tail " + " ".join(
             [f"--scenario {args.scenario}", f"--agent {args.agent}",
-             f"--rounds {max(args.rounds, 1)}"] + [f"'{c}'" for c in args.candidates])
+             f"--rounds {args.rounds}"] + [f"'{c}'" for c in args.candidates])
         args.json.write_text(json.dumps({"scenario": scenario.name, "agent": args.agent,
                                          "command": command, "load_average": load,
                                          "pinning": pinning, "records": records},

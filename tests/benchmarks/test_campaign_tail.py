@@ -30,6 +30,7 @@ def test_the_windy_fault_free_runs_are_run_on_every_backend(tmp_path, capsys):
 
 
 @pytest.mark.parametrize(("argv", "flag"), [(["--runs", "0"], "--runs"),
+                                            (["--runs", "1"], "--runs"),
                                             (["--backends", "nosuch"], "--backends"),
                                             (["--seed", "-1"], "--seed")])
 def test_bad_flags_are_one_line_errors(argv, flag, capsys):

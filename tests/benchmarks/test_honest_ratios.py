@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from ltv_mpc import MPCOptions
+from ltv_mpc import ConfigError, MPCOptions
 from sim.bench.bench import (
     BenchConfig,
     StepFlags,
@@ -214,8 +214,7 @@ def test_side_by_side_applies_each_candidate_to_its_agent_only():
     assert today["iterations"]["same_every_round"]
     # a budget no solve can meet cuts every real-time step of the quadcopter (not the cold start)
     assert option["fallback_steps"] == 4 and option["iterations"]["sum"] == 0
-    with pytest.raises(SystemExit, match="candidate 0"):
-        main(["--scenario", "nominal", '{"nmae": 1}'])
+    assert main(["--scenario", "nominal", '{"nmae": 1}']) == 2
 
 
 def test_side_by_side_gives_the_candidates_solver_and_terminal_to_its_agent_only():
@@ -233,5 +232,19 @@ def test_side_by_side_gives_the_candidates_solver_and_terminal_to_its_agent_only
     assert hybrid["controller"] == {"solver": "osqp_ipm", "terminal": "polytope"}
     assert hybrid["fallback_steps"] == 0 and today["fallback_steps"] == 0
     assert hybrid["iterations"]["sum"] != today["iterations"]["sum"]
-    with pytest.raises(SystemExit, match="candidate 2: solver must be a string"):
+    with pytest.raises(ConfigError, match="candidate 2: solver must be a string"):
         _candidate('{"solver": 3}', 2)
+
+
+@pytest.mark.parametrize(("argv", "field"), [
+    (['{"solver": "IPM"}'], "solver"), (['{"solver": "ipm", "settings": {"eps": -1}}'], "eps"),
+    (['{"settings": [1]}'], "settings must be a JSON object"),
+    (['{"solver": "ipm", "colour": 1}'], "'colour'"), (["[1, 2]"], "candidate 0"),
+    (["--agent", "drone", "{}"], "--agent"), (["--rounds", "0", "{}"], "--rounds"),
+    (["--scenario", "nope", "{}"], "nope")])
+def test_the_tail_tool_answers_bad_input_in_one_line(argv, field, capsys):
+    from sim.bench.tail import main
+
+    assert main(["--scenario", "nominal", *argv] if argv[0] != "--scenario" else argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("python -m sim.bench.tail: ") and field in err and "\n" not in err

@@ -173,7 +173,9 @@ def test_hybrid_goes_on_with_admm_when_the_interior_point_fails(quad_setup):
 
 @pytest.mark.parametrize(("settings", "field"), [
     ({"admm_budget": 0}, "admm_budget"), ({"ipm": {"eps": -1}}, "eps"),
-    ({"ipm": {"tolerance": 1}}, "solver_settings"), ({"ipm": 3}, "ipm")])
+    ({"ipm": {"tolerance": 1}}, "solver_settings['ipm'] key"), ({"ipm": 3}, "ipm"),
+    ({"admm_budget": True}, "admm_budget"), ({"ipm": {"max_iter": True}}, "['ipm']['max_iter']"),
+    ({"ipm": {"eps": float("inf")}}, "['ipm']['eps']"), ({"ipm": {"eps": True}}, "eps")])
 def test_bad_settings_are_one_line_errors(quad_setup, settings, field):
     with pytest.raises(ConfigError) as err:
         mpc(quad_setup, "osqp_ipm", solver_settings=settings)
@@ -303,3 +305,17 @@ def test_one_km_from_the_origin_the_interior_point_solves_and_its_plans_keep_the
     r = run_case(case, "ipm", False, 12)
     assert r["fallback_steps"] == 0 and r["not_solved_steps"] == 0
     assert r["plan_excess"] <= 1e-9 and r["plant_excess"] <= 1e-9
+
+
+def test_the_run_records_the_hybrids_settings_as_json_objects(tmp_path):
+    import json
+
+    from sim.runner import run_scenario
+    from sim.scenario import builtin
+
+    run_scenario(builtin("nominal").replace(duration=0.3), solver="osqp_ipm", out_dir=tmp_path,
+                 solver_settings={"max_iter": 5})
+    agent = json.loads((tmp_path / "summary.json").read_text())["agents"][0]["solver_settings"]
+    assert agent["ipm"] == {"eps": 1e-6, "max_iter": 80, "delta": 1e-9, "initial_slack": 1.0,
+                            "initial_dual": 10.0}
+    assert agent["admm_budget"] == 5 and agent["osqp_max_iter"] == 5  # the budget in effect
