@@ -477,10 +477,6 @@ class HybridBackend(OsqpBackend):
         super().setup(problem)
         self._ipm.setup(problem)
 
-    def bound_margin(self, scale: float) -> float:
-        """OSQP's (the larger of the two)."""
-        return super().bound_margin(scale)
-
     def set_time_limit(self, seconds: float | None) -> None:
         """Limit the next solves to ``seconds`` from now; ``None``: no limit.
 
