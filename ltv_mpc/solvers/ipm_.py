@@ -38,12 +38,19 @@ from ltv_mpc.solvers.osqp_ import DEFAULT_SETTINGS, OSQP_INFTY, OsqpBackend
 #: Settings of the interior point: stopping tolerance ``eps`` (dual residual relative to
 #: ``1 + ||q||``, primal to ``1 + max(||b_eq||, ||A z||)``, mean complementarity absolute),
 #: ``max_iter``, the static regularization ``delta`` of the KKT matrix, and the start: slacks
-#: at least ``initial_slack``, multipliers centred on ``initial_slack * initial_dual``.
+#: at least ``initial_slack`` and multipliers centred on ``initial_slack * initial_dual`` (cold);
+#: or, with ``warm_start`` and a warm start given (the previous solution, shifted), the slacks
+#: at the primal start and the multipliers given, each at least ``warm_slack_floor`` and
+#: ``warm_dual_floor``, the smaller of each pair raised until their product is at least
+#: ``warm_mu``.
 IPM_DEFAULTS: dict[str, Any] = {"eps": 1e-6, "max_iter": 80, "delta": 1e-9,
-                                "initial_slack": 1.0, "initial_dual": 10.0}
+                                "initial_slack": 1.0, "initial_dual": 10.0,
+                                "warm_start": True, "warm_slack_floor": 0.03,
+                                "warm_dual_floor": 1e-5, "warm_mu": 1.0}
 
 #: The hybrid's own setting: OSQP's iteration budget before the interior point takes over.
-HYBRID_DEFAULTS: dict[str, Any] = {"admm_budget": 10}
+HYBRID_DEFAULTS: dict[str, Any] = {"admm_budget": 10, "ipm_hold": 2, "ipm_hold_after": 2,
+                                   "ipm_hold_max": 32}
 
 _STATUS = {kern.SOLVED: (SolveStatus.SOLVED, "solved"),
            kern.MAX_ITER: (SolveStatus.MAX_ITERATIONS, "maximum iterations reached"),
@@ -144,7 +151,8 @@ class KktStructure:
         self.__dict__.update(symbolic)  # shared with every structure of this pattern: read only
         # this structure's own arrays, written by the solves
         N = self.n + self.ne
-        self.Kx = np.zeros(self.Ki.size)
+        self.Kx, self.Kx0 = np.zeros(self.Ki.size), np.zeros(self.Ki.size)
+        self.pair_val = np.zeros(self.pair_pos.size)
         self.Lx, self.D, self.Dinv = np.zeros(self.Li.size), np.zeros(N), np.zeros(N)
         self.Vm, self.Vn, self.Ve = np.zeros((16, m)), np.zeros((2, n)), np.zeros((3, self.ne))
         self.b = np.zeros(N)
@@ -158,7 +166,8 @@ class KktStructure:
         """:func:`~ltv_mpc.solvers.ipm_kernels.ipm_solve` with this structure bound."""
         return BoundKernel(kern.ipm_solve, self.n, self.ne, self.P_indptr, self.P_indices,
                            self.A_indptr, self.A_indices, self.is_eq, self.eq_index, self.Kp,
-                           self.Ki, self.Kx, self.Lp, self.Li, self.Lx, self.D, self.Dinv,
+                           self.Ki, self.Kx, self.Kx0, self.pair_val, self.Lp, self.Li,
+                           self.Lx, self.D, self.Dinv,
                            self.rp, self.rc, self.rpos, self.sign, self.iperm, self.P_pos,
                            self.E_pos, self.pair_row, self.pair_a, self.pair_b, self.pair_pos,
                            self.diag_pos, self.Vm, self.Vn, self.Ve, self.b, self.hu, self.hl,
@@ -276,18 +285,27 @@ def _settings(given: Mapping[str, Any], defaults: Mapping[str, Any],
         if key not in defaults:
             raise bad_value(f"{field} key", key, f"one of {', '.join(defaults)}")
         out[key] = value
-    for key in ("eps", "delta", "initial_slack", "initial_dual"):
+    for key in ("eps", "delta", "initial_slack", "initial_dual", "warm_slack_floor",
+                "warm_dual_floor", "warm_mu"):
         if key not in out:
             continue
         v = out[key]
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v < math.inf:
             raise bad_value(f"{field}[{key!r}]", v, "a positive finite number")
-    for key in ("max_iter", "admm_budget"):
+    if "warm_start" in out and not isinstance(out["warm_start"], bool):
+        raise bad_value(f"{field}['warm_start']", out["warm_start"], "true or false")
+    for key in ("max_iter", "admm_budget", "ipm_hold_after"):
         if key not in out:
             continue
         v = out[key]
         if isinstance(v, bool) or not isinstance(v, int) or v < 1:
             raise bad_value(f"{field}[{key!r}]", v, "an integer >= 1")
+    for key in ("ipm_hold", "ipm_hold_max"):
+        if key not in out:
+            continue
+        v = out[key]
+        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+            raise bad_value(f"{field}[{key!r}]", v, "an integer >= 0")
     return out
 
 
@@ -308,8 +326,10 @@ class InteriorPoint:
         self.settings = dict(settings)
         self.structure: KktStructure | None = None
         self._kernel: BoundKernel | None = None
-        self._y, self._x = np.zeros(0), np.zeros(0)
+        self._y, self._x, self._y_warm = np.zeros(0), np.zeros(0), np.zeros(0)
         self._l, self._u, self._c = np.zeros(0), np.zeros(0), np.zeros(0)
+        #: the terminal constraint's multiplier: of the last solve, the next warm start's
+        self._lc = np.zeros(1)
         self._exact = False
 
     def setup(self, problem: QPProblem) -> None:
@@ -320,20 +340,22 @@ class InteriorPoint:
         exact = (lay.x_cols[-1], int(lay.s_col), ell.L) if self._exact and ell else None
         self.structure = KktStructure(lay.P, lay.A, equality_rows(problem), ellipsoid=exact)
         self._kernel = self.structure.kernel()
-        self._y, self._x = np.zeros(lay.m), np.zeros(lay.n)
+        self._y, self._x, self._y_warm = np.zeros(lay.m), np.zeros(lay.n), np.zeros(lay.m)
         self._l, self._u = np.zeros(lay.m), np.zeros(lay.m)
         self._c, self._c_origin = np.zeros(lay.nx), np.zeros(lay.nx)
         self._xN = np.ascontiguousarray(lay.x_cols[-1], dtype=np.int64)
+        self._lc[0] = 0.0
         # load (or compile) the kernel now, not at the first QP OSQP leaves unsolved
         self._call(problem, problem.q, np.maximum(problem.l, -OSQP_INFTY),
                    np.minimum(problem.u, OSQP_INFTY), 0)
 
     def solve(self, problem: QPProblem, q: FloatArray, l: FloatArray, u: FloatArray,
               x0: FloatArray | None, origin: FloatArray | None = None,
-              ) -> tuple[int, int, FloatArray, FloatArray]:
+              y0: FloatArray | None = None) -> tuple[int, int, FloatArray, FloatArray]:
         """``(status code, iterations, x, y)`` of the QP with ``problem``'s matrices and these
-        vectors (in deviations from ``origin`` when given), from ``x0`` (zeros when ``None``);
-        ``x`` and ``y`` are new arrays."""
+        vectors (in deviations from ``origin`` when given), from the primal ``x0`` (zeros when
+        ``None``) and, with the ``warm_start`` setting, the multipliers ``y0`` (the rows of
+        ``A``, OSQP's sign convention; cold when ``None``); ``x`` and ``y`` are new arrays."""
         assert self._kernel is not None, "setup() must be called before solve()"
         s = self.settings
         x = self._x
@@ -341,6 +363,9 @@ class InteriorPoint:
             x[:] = 0.0
         else:
             x[:] = x0
+        warm = y0 is not None and bool(s["warm_start"])
+        if warm:
+            self._y_warm[:] = y0
         lay = problem.layout
         ell = problem.terminal_ellipsoid
         alpha = 0.0
@@ -354,17 +379,19 @@ class InteriorPoint:
             if origin is not None:
                 self._c -= np.take(origin, self._xN, out=self._c_origin)
                 alpha += float(origin[lay.s_col])
-        status, iterations = self._call(problem, q, l, u, int(s["max_iter"]), exact, alpha)
+        status, iterations = self._call(problem, q, l, u, int(s["max_iter"]), exact, alpha, warm)
         return int(status), int(iterations), x.copy(), self._y.copy()
 
     def _call(self, problem: QPProblem, q: FloatArray, l: FloatArray, u: FloatArray,
-              max_iter: int, exact: bool = False, alpha: float = 0.0) -> tuple[int, int]:
+              max_iter: int, exact: bool = False, alpha: float = 0.0,
+              warm: bool = False) -> tuple[int, int]:
         assert self._kernel is not None
         s, lay = self.settings, problem.layout
         status, iterations = self._kernel(
             lay.P.data, lay.A.data, q, l, u, self._x, self._y, max_iter, float(s["eps"]),
             float(s["delta"]), float(s["initial_slack"]), float(s["initial_dual"]),
-            exact, self._c, alpha)
+            exact, self._c, alpha, warm, self._y_warm, float(s["warm_slack_floor"]),
+            float(s["warm_dual_floor"]), float(s["warm_mu"]), self._lc)
         return int(status), int(iterations)
 
 
@@ -372,12 +399,12 @@ class IpmBackend:
     """The interior point alone (``solver="ipm"``).
 
     It sees the QP as OSQP does: in absolute coordinates or, with ``problem.shifted``, in
-    deviations from ``problem.origin``. A warm start sets the primal start; the multipliers
-    always start at ``initial_dual``.
+    deviations from ``problem.origin``. A warm start sets the primal start and, with the
+    ``warm_start`` setting, the multipliers' (see :data:`IPM_DEFAULTS`).
     """
 
     conic = False
-    warm_startable = False
+    warm_startable = True
 
     def __init__(self, name: str, settings: Mapping[str, Any]) -> None:
         self.name = name
@@ -387,7 +414,8 @@ class IpmBackend:
         self._q, self._l, self._u = np.zeros(0), np.zeros(0), np.zeros(0)
         self._scratch, self._origin = np.zeros(0), np.zeros(0)
         self._x0: FloatArray | None = None
-        self._x0_buffer = np.zeros(0)
+        self._y0: FloatArray | None = None
+        self._x0_buffer, self._y0_buffer = np.zeros(0), np.zeros(0)
 
     def setup(self, problem: QPProblem) -> None:
         """Build the KKT structure and take the current values."""
@@ -395,7 +423,8 @@ class IpmBackend:
         self._q, self._l, self._u = (np.empty_like(problem.q), np.empty_like(problem.l),
                                      np.empty_like(problem.u))
         self._scratch, self._origin = np.empty_like(problem.l), np.zeros_like(problem.q)
-        self._x0_buffer = np.zeros_like(problem.q)
+        self._x0_buffer, self._y0_buffer = np.zeros_like(problem.q), np.zeros_like(problem.l)
+        self._x0 = self._y0 = None
         self._ipm.setup(problem)
         self.update(problem)
 
@@ -411,8 +440,12 @@ class IpmBackend:
         problem.P_changed = problem.A_changed = False
 
     def warm_start(self, x: FloatArray, y: FloatArray | None) -> None:
-        """Start the next solve's primal at ``x`` (absolute)."""
+        """Start the next solve from ``x`` (absolute, shape (n,)) and, when given, the
+        multipliers ``y`` (shape (m,))."""
         self._x0 = np.subtract(x, self._origin, out=self._x0_buffer)
+        if y is not None:
+            self._y0_buffer[:] = y
+            self._y0 = self._y0_buffer
 
     def bound_margin(self, scale: float) -> float:
         """``eps (1 + |scale|)``: the primal residual the stopping test accepts."""
@@ -424,8 +457,8 @@ class IpmBackend:
         start = time.perf_counter()
         code, iterations, x, y = self._ipm.solve(
             self._problem, self._q, self._l, self._u, self._x0,
-            self._origin if self._problem.shifted else None)
-        self._x0 = None
+            self._origin if self._problem.shifted else None, self._y0)
+        self._x0 = self._y0 = None
         x += self._origin
         status, raw = _STATUS[code]
         return SolveResult(status=checked(status, x), x=x, y=y, iterations=iterations,
@@ -462,6 +495,15 @@ class HybridBackend(OsqpBackend):
         self._ipm = InteriorPoint(self.settings["ipm"])
         self._deadline: float | None = None
         self.ipm_solves = 0
+        self._x_warm, self._y_warm = np.zeros(0), np.zeros(0)
+        self._warm_given = False
+        self._hold = self._hold_left = self._streak = 0
+        self._failed: tuple[int, str, float] = (0, "", 0.0)
+        #: OSQP's workspace is brought up to date only when OSQP runs (a held step skips it):
+        #: whether it lags, and the matrices changed since it was last updated
+        self._stale = False
+        self._stale_P = self._stale_A = False
+        self._osqp_warm: tuple[FloatArray, FloatArray | None] | None = None
 
     def _new_solver(self, problem: QPProblem) -> Any:
         own = ("ipm", "osqp_max_iter", *HYBRID_DEFAULTS)
@@ -476,6 +518,52 @@ class HybridBackend(OsqpBackend):
         """OSQP's workspace and the interior point's KKT structure."""
         super().setup(problem)
         self._ipm.setup(problem)
+        self._x_warm, self._y_warm = np.zeros_like(problem.q), np.zeros_like(problem.l)
+        self._warm_given = False
+        self._hold = self._hold_left = self._streak = 0
+        self._stale = self._stale_P = self._stale_A = False
+        self._osqp_warm = None
+
+    def update(self, problem: QPProblem) -> None:
+        """Take the current values; OSQP's workspace gets them when OSQP next runs."""
+        self._q_sent = self._shift(problem)
+        self._stale = True
+        self._stale_P |= problem.P_changed
+        self._stale_A |= problem.A_changed
+        problem.P_changed = problem.A_changed = False
+
+    def _run_osqp(self) -> SolveResult:
+        """OSQP's solve, its workspace first brought up to date and its time limit set to what
+        is left of the deadline."""
+        problem = self._problem
+        if self._stale and problem is not None:
+            problem.P_changed, problem.A_changed = self._stale_P, self._stale_A
+            self._push(problem)
+            # a rejected update leaves the flags set: everything goes again next time
+            self._stale_P, self._stale_A = problem.P_changed, problem.A_changed
+            problem.P_changed = problem.A_changed = False
+            self._stale = False
+        if self._osqp_warm is not None:
+            OsqpBackend.warm_start(self, *self._osqp_warm)
+            self._osqp_warm = None
+        if self._deadline is not None:
+            OsqpBackend.set_time_limit(self, self._deadline - time.perf_counter())
+        return super().solve()
+
+    def warm_start(self, x: FloatArray, y: FloatArray | None) -> None:
+        """Start OSQP from ``(x, y)`` (``x`` absolute), and a held interior point too.
+
+        OSQP gets it after its workspace's update (:meth:`_run_osqp`): an update of its
+        matrices rescales the problem, and with it a warm start given before.
+        """
+        self._osqp_warm = (x, y)
+        if y is not None and self._x_warm.size == x.size:
+            if self._shifted:
+                np.subtract(x, self._origin, out=self._x_warm)
+            else:
+                self._x_warm[:] = x
+            self._y_warm[:] = y
+            self._warm_given = True
 
     def set_time_limit(self, seconds: float | None) -> None:
         """Limit the next solves to ``seconds`` from now; ``None``: no limit.
@@ -485,8 +573,9 @@ class HybridBackend(OsqpBackend):
         :class:`~ltv_mpc.solvers.budget.BudgetedBackend` then counts as a time limit), and OSQP
         continued after it gets what is left.
         """
-        super().set_time_limit(seconds)
         self._deadline = None if seconds is None else time.perf_counter() + float(seconds)
+        if seconds is None:
+            super().set_time_limit(None)  # OSQP gets a limit when it runs (_run_osqp)
 
     def _budget(self) -> int:
         return min(int(self.settings["admm_budget"]), int(self.settings["osqp_max_iter"]))
@@ -494,35 +583,71 @@ class HybridBackend(OsqpBackend):
     def solve(self) -> SolveResult:
         """OSQP within its budget; the interior point when OSQP stops there unsolved (at the
         iteration limit, or only "solved inaccurate", or with an inaccurate infeasibility
-        verdict); and should the interior point fail too, OSQP on from its own iterate up to
-        ``osqp_max_iter`` (or, after an infeasibility verdict, that verdict)."""
+        verdict), warm from OSQP's iterate; and should the interior point fail too, OSQP on
+        from its own iterate up to ``osqp_max_iter`` (or, after an infeasibility verdict, that
+        verdict). For ``ipm_hold`` solves after the interior point took over, it goes straight
+        to the interior point, warm from the warm start given."""
         start = time.perf_counter()
-        first = super().solve()
+        held = self._hold_left > 0 and self._warm_given and self._problem is not None and (
+            self._deadline is None or start < self._deadline)
+        if held:
+            self._hold_left -= 1
+            self._warm_given = False
+            got = self._interior(None, self._x_warm, self._y_warm, start, "held")
+            if got is not None:
+                return got
+            self._hold_left = 0
+        self._warm_given = False
+        first = self._run_osqp()
         handed = (first.status is not SolveStatus.SOLVED and first.iterations >= self._budget()
                   and first.status is not SolveStatus.TIME_LIMIT and first.status is not
                   SolveStatus.FAILED)
         if not handed or self._problem is None:
+            if first.status is SolveStatus.SOLVED:
+                self._hold = self._hold_left = self._streak = 0
             return first
         if self._deadline is not None and time.perf_counter() >= self._deadline:
             return first  # the budget is spent: no interior point (the status is not SOLVED)
+        x0 = None
+        if first.x is not None:
+            x0 = np.subtract(first.x, self._origin, out=self._x_warm) if self._shifted \
+                else first.x
+        got = self._interior(first, x0, first.y, start,
+                             f"after {first.iterations} ADMM iterations")
+        if got is not None:
+            # hold on for ipm_hold solves, twice as long after each probe OSQP fails again
+            base, cap = int(self.settings["ipm_hold"]), int(self.settings["ipm_hold_max"])
+            self._streak += 1
+            if self._streak >= int(self.settings["ipm_hold_after"]):
+                self._hold = min(base if self._hold == 0 else 2 * self._hold, max(cap, base))
+                self._hold_left = self._hold
+            return got
+        if first.status in (SolveStatus.PRIMAL_INFEASIBLE, SolveStatus.DUAL_INFEASIBLE):
+            return first  # the interior point does not contradict OSQP's verdict
+        return self._admm_on(first, self._failed[0], self._failed[1], start, self._failed[2])
+
+    def _interior(self, first: SolveResult | None, x0: FloatArray | None,
+                  y0: FloatArray | None, start: float, how: str) -> SolveResult | None:
+        """The interior point from ``(x0, y0)`` (deviations when shifted): its result, or
+        ``None`` when it failed (its iterations, raw status and time then in ``_failed``)."""
+        assert self._problem is not None
         t_ipm = time.perf_counter()
         code, iterations, x, y = self._ipm.solve(self._problem, self._q_sent, self._l,
-                                                 self._u, None,
-                                                 self._origin if self._shifted else None)
+                                                 self._u, x0,
+                                                 self._origin if self._shifted else None, y0)
         ipm_ms = 1e3 * (time.perf_counter() - t_ipm)
         self.ipm_solves += 1
         status, raw = _STATUS[code]
         if self._shifted:
             x += self._origin
         if not checked(status, x).usable:
-            if first.status in (SolveStatus.PRIMAL_INFEASIBLE, SolveStatus.DUAL_INFEASIBLE):
-                return first  # the interior point does not contradict OSQP's verdict
-            return self._admm_on(first, iterations, raw, start, ipm_ms)
-        return SolveResult(status=SolveStatus.SOLVED, x=x, y=y,
-                           iterations=max(first.iterations, 0) + iterations,
+            self._failed = (iterations, raw, ipm_ms)
+            return None
+        admm = 0 if first is None else max(first.iterations, 0)
+        return SolveResult(status=SolveStatus.SOLVED, x=x, y=y, iterations=admm + iterations,
                            solve_ms=1e3 * (time.perf_counter() - start),
-                           raw_status=f"interior point after {first.iterations} ADMM "
-                                      f"iterations: {raw}", solver_ms=first.solver_ms + ipm_ms)
+                           raw_status=f"interior point {how}: {raw}",
+                           solver_ms=(0.0 if first is None else first.solver_ms) + ipm_ms)
 
     def _admm_on(self, first: SolveResult, ipm_iterations: int, ipm_raw: str,
                  start: float, ipm_ms: float) -> SolveResult:
@@ -537,7 +662,7 @@ class HybridBackend(OsqpBackend):
             OsqpBackend.set_time_limit(self, left)
         try:
             if first.x is not None:
-                self.warm_start(first.x, first.y)
+                OsqpBackend.warm_start(self, first.x, first.y)
             again = super().solve()
         finally:
             self._set_max_iter(self._budget())

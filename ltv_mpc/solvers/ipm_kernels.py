@@ -148,25 +148,6 @@ def _mul_A(n: int, A_indptr: Any, A_indices: Any, A_data: Any, x: Any, out: Any)
                 out[A_indices[p]] += A_data[p] * xj
 
 
-@njit(cache=True)
-def _step_to_boundary(hu: Any, hl: Any, tu: Any, zu: Any, tl: Any, zl: Any, dtu: Any, dzu: Any,
-                      dtl: Any, dzl: Any) -> float:
-    """The largest step in (0, 1] keeping every slack and multiplier non-negative."""
-    alpha = 1.0
-    for r in range(hu.shape[0]):
-        if hu[r]:
-            if dtu[r] < 0.0:
-                alpha = min(alpha, -tu[r] / dtu[r])
-            if dzu[r] < 0.0:
-                alpha = min(alpha, -zu[r] / dzu[r])
-        if hl[r]:
-            if dtl[r] < 0.0:
-                alpha = min(alpha, -tl[r] / dtl[r])
-            if dzl[r] < 0.0:
-                alpha = min(alpha, -zl[r] / dzl[r])
-    return alpha
-
-
 #: Smoothing of the norm in the exact terminal constraint (``sqrt(||w||^2 + eps^2)``: the
 #: constraint is tightened by at most this, in the unit of ``||w||``).
 SOC_EPS = 1e-9
@@ -223,11 +204,29 @@ def _soc_hessian(w: Any, rho: float, Lt: Any, tmp: Any, H: Any) -> None:
 
 
 @njit(cache=True)
+def _warm_pair(t: float, z: float, t_floor: float, z_floor: float,
+               mu_floor: float) -> tuple[float, float]:
+    """A warm start's slack and multiplier: at least ``t_floor`` and ``z_floor``, and with
+    ``t z >= mu_floor``, the smaller of the two raised (an active row keeps its multiplier and
+    gets a small slack, an inactive one keeps its slack and gets a small multiplier)."""
+    t = max(t, t_floor)
+    z = max(z, z_floor)
+    if t * z < mu_floor:
+        if t >= z:
+            z = mu_floor / t
+        else:
+            t = mu_floor / z
+    return t, z
+
+
+@njit(cache=True)
 def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: Any,
               max_iter: int, eps: float, delta: float, t0: float, z0: float,
-              soc_on: bool, soc_c: Any, soc_alpha: float,
+              soc_on: bool, soc_c: Any, soc_alpha: float, warm: bool, y_warm: Any,
+              t_floor: float, z_floor: float, mu_floor: float, soc_lc: Any,
               n: int, ne: int, P_indptr: Any, P_indices: Any, A_indptr: Any, A_indices: Any,
-              is_eq: Any, eq_index: Any, Kp: Any, Ki: Any, Kx: Any, Lp: Any, Li: Any, Lx: Any,
+              is_eq: Any, eq_index: Any, Kp: Any, Ki: Any, Kx: Any, Kx0: Any, pair_val: Any,
+              Lp: Any, Li: Any, Lx: Any,
               D: Any, Dinv: Any, rp: Any, rc: Any, rpos: Any, sign: Any, iperm: Any,
               P_pos: Any, E_pos: Any, pair_row: Any, pair_a: Any, pair_b: Any, pair_pos: Any,
               diag_pos: Any, Vm: Any, Vn: Any, Ve: Any, b: Any, hu: Any, hl: Any,
@@ -240,16 +239,23 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
     ``eps (1 + ||q||_inf)``, the primal residual at most ``eps (1 + max(||b_eq||_inf,
     ||A x||_inf))`` (as OSQP's, relative to the row values, not to a far bound) and the mean
     complementarity at most ``eps``. The slacks start at ``max(their value at x, t0)`` and the
-    multipliers centred, ``z = z0 t0 / t``. ``Vm`` (16, m), ``Vn`` (2, n), ``Ve`` (3, ne) and
-    ``b`` (n + ne) are scratch. Returns ``(status, iterations)``, ``status`` one of :data:`SOLVED`,
-    :data:`MAX_ITER`, :data:`NUMERICAL`, :data:`BAD_DATA`.
+    multipliers centred, ``z = z0 t0 / t``. With ``warm``, the multipliers start from ``y_warm``
+    (m,) instead (a previous solution's, OSQP's sign convention, the equalities' included) and
+    the terminal constraint's from ``soc_lc[0]``; each inequality's pair of slack (at ``x``) and
+    multiplier is then made strictly positive and not too far from the central path by
+    :func:`_warm_pair` (``t_floor``, ``z_floor``, ``mu_floor``). ``soc_lc`` (1,) gets the
+    terminal constraint's final multiplier. ``Vm`` (16, m), ``Vn`` (2, n), ``Ve`` (3, ne),
+    ``b`` (n + ne), ``Kx0`` (like ``Kx``) and ``pair_val`` (like ``pair_pos``) are scratch.
+    Returns ``(status, iterations)``, ``status`` one of :data:`SOLVED`, :data:`MAX_ITER`,
+    :data:`NUMERICAL`, :data:`BAD_DATA`. The multiplier of the terminal constraint (below) is
+    in ``soc_lc[0]`` after the solve.
 
     With ``soc_on`` one convex constraint more, the terminal ellipsoid taken exactly:
     ``g(x) = sqrt(||w||^2 + SOC_EPS^2) - soc_alpha - x[soc_s] <= 0`` with
     ``w = soc_Lt (x[soc_cols] - soc_c)`` (no slack term when ``soc_s < 0``), by its own slack
     and multiplier; ``soc_pos`` (k, k) holds the positions in ``Kx`` of the block of
     ``soc_cols`` and ``soc_s`` (k = len(soc_cols) + 1), ``soc_work`` (3, nx) and ``soc_H``
-    (nx, nx) are scratch. Its multiplier is not returned (``y_out`` covers the rows of ``A``).
+    (nx, nx) are scratch.
     """
     m = l.shape[0]
     N = n + ne
@@ -270,6 +276,15 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
         dtu[r] = dzu[r] = dtl[r] = dzl[r] = 0.0
         # slacks at least t0, multipliers centred: t z = t0 z0 on every row (a far bound, a
         # large slack, starts with a small multiplier)
+        if warm:
+            if hu[r]:
+                tu[r], zu[r] = _warm_pair(u[r] - ax[r], y_warm[r], t_floor, z_floor, mu_floor)
+                nc += 1
+            if hl[r]:
+                tl[r], zl[r] = _warm_pair(ax[r] - l[r], -y_warm[r], t_floor, z_floor,
+                                          mu_floor)
+                nc += 1
+            continue
         if hu[r]:
             tu[r] = max(u[r] - ax[r], t0)
             zu[r] = z0 * t0 / tu[r]
@@ -280,13 +295,21 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
             nc += 1
     for e in range(ne):
         y[e] = 0.0
+    if warm:
+        for r in range(m):
+            if is_eq[r]:
+                y[eq_index[r]] = y_warm[r]
     k_soc = soc_cols.shape[0]
     sw, sgw, stmp = soc_work[0], soc_work[1], soc_work[2]
     tc = lc = dtc = dlc = rpc = rcc = 0.0
     rho = 1.0
     if soc_on:
-        tc = max(-_soc_value(x, soc_cols, soc_s, soc_Lt, soc_c, soc_alpha, sw), t0)
-        lc = z0 * t0 / tc
+        if warm:
+            tc, lc = _warm_pair(-_soc_value(x, soc_cols, soc_s, soc_Lt, soc_c, soc_alpha, sw),
+                                soc_lc[0], t_floor, z_floor, mu_floor)
+        else:
+            tc = max(-_soc_value(x, soc_cols, soc_s, soc_Lt, soc_c, soc_alpha, sw), t0)
+            lc = z0 * t0 / tc
         nc += 1
     q_norm = 0.0
     for j in range(n):
@@ -295,6 +318,19 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
     for r in range(m):
         if is_eq[r]:
             b_norm = max(b_norm, abs(l[r]))
+    # the part of K that does not change with the iterates: P, E, the regularization; and the
+    # products of the inequality rows' entries that W weighs
+    for k in range(Kx0.shape[0]):
+        Kx0[k] = 0.0
+    for p in range(P_pos.shape[0]):
+        Kx0[P_pos[p]] += P_data[p]
+    for p in range(E_pos.shape[0]):
+        if E_pos[p] >= 0:
+            Kx0[E_pos[p]] += A_data[p]
+    for k in range(N):
+        Kx0[diag_pos[k]] += sign[k] * delta
+    for k in range(pair_pos.shape[0]):
+        pair_val[k] = A_data[pair_a[k]] * A_data[pair_b[k]]
     status = MAX_ITER
     it = 0
     while True:
@@ -366,16 +402,9 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
                 w += zl[r] / tl[r]
             W[r] = w
         for k in range(Kx.shape[0]):
-            Kx[k] = 0.0
-        for p in range(P_pos.shape[0]):
-            Kx[P_pos[p]] += P_data[p]
+            Kx[k] = Kx0[k]
         for k in range(pair_pos.shape[0]):
-            Kx[pair_pos[k]] += W[pair_row[k]] * A_data[pair_a[k]] * A_data[pair_b[k]]
-        for p in range(E_pos.shape[0]):
-            if E_pos[p] >= 0:
-                Kx[E_pos[p]] += A_data[p]
-        for k in range(N):
-            Kx[diag_pos[k]] += sign[k] * delta
+            Kx[pair_pos[k]] += W[pair_row[k]] * pair_val[k]
         if soc_on:
             # lc * Hessian of g on the terminal state, plus (lc / tc) grad g grad g^T
             _soc_hessian(sw, rho, soc_Lt, stmp, soc_H)
@@ -430,14 +459,25 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
             for e in range(ne):
                 dy[e] = b[iperm[n + e]]
             _mul_A(n, A_indptr, A_indices, A_data, dx, adx)
+            # the slacks' and multipliers' steps, and the largest step keeping them >= 0
+            alpha = 1.0
             for r in range(m):
                 if hu[r]:
-                    dtu[r] = rpu[r] - adx[r]
-                    dzu[r] = (rcu[r] - zu[r] * dtu[r]) / tu[r]
+                    d_t = rpu[r] - adx[r]
+                    d_z = (rcu[r] - zu[r] * d_t) / tu[r]
+                    dtu[r], dzu[r] = d_t, d_z
+                    if d_t < 0.0:
+                        alpha = min(alpha, -tu[r] / d_t)
+                    if d_z < 0.0:
+                        alpha = min(alpha, -zu[r] / d_z)
                 if hl[r]:
-                    dtl[r] = rpl[r] + adx[r]
-                    dzl[r] = (rcl[r] - zl[r] * dtl[r]) / tl[r]
-            alpha = _step_to_boundary(hu, hl, tu, zu, tl, zl, dtu, dzu, dtl, dzl)
+                    d_t = rpl[r] + adx[r]
+                    d_z = (rcl[r] - zl[r] * d_t) / tl[r]
+                    dtl[r], dzl[r] = d_t, d_z
+                    if d_t < 0.0:
+                        alpha = min(alpha, -tl[r] / d_t)
+                    if d_z < 0.0:
+                        alpha = min(alpha, -zl[r] / d_z)
             if soc_on:
                 gdx = 0.0
                 for a in range(k_soc):
@@ -478,6 +518,7 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
                 zl[r] += alpha * dzl[r]
     for r in range(m):
         y_out[r] = y[eq_index[r]] if is_eq[r] else zu[r] - zl[r]
+    soc_lc[0] = lc
     return status, it
 
 

@@ -150,6 +150,11 @@ class OsqpBackend:
     def update(self, problem: QPProblem) -> None:
         """Write the new values into the workspace (the pattern is fixed)."""
         self._q_sent = self._shift(problem)
+        self._push(problem)
+
+    def _push(self, problem: QPProblem) -> None:
+        """Send the vectors of the last :meth:`_shift`, and the matrices ``problem`` flags as
+        changed, to OSQP's workspace (clearing the flags unless OSQP rejected the data)."""
         if self.fresh_every_step:
             try:
                 self._solver = self._new_solver(problem)

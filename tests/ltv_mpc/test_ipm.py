@@ -6,6 +6,8 @@ convex QPs and on the MPC's own QP; the hybrid against OSQP where OSQP meets its
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import clarabel
 import numpy as np
 import pytest
@@ -13,7 +15,7 @@ import scipy.sparse as sp
 
 from ltv_mpc import MPC, ConfigError, SolveStatus
 from ltv_mpc.solvers import ipm_kernels as kern
-from ltv_mpc.solvers.ipm_ import HybridBackend, KktStructure, minimum_degree
+from ltv_mpc.solvers.ipm_ import IPM_DEFAULTS, HybridBackend, KktStructure, minimum_degree
 
 THETA = np.array([-0.67, -0.33, 0.0])
 X0 = np.array([4.0, 2.0, 5.0, 0, 0, 0, 0, 0, 0])
@@ -39,11 +41,18 @@ def random_qp(rng, n=30, m_eq=8, m_in=40):
     return P, q, A, lo, hi, eq
 
 
-def solve_structure(P, q, A, lo, hi, eq, eps=1e-8, max_iter=60):
-    s = KktStructure(P, A, eq)
+def solve_structure(P, q, A, lo, hi, eq, eps=1e-8, max_iter=60, start=None, s=None):
+    """The kernel's solve; ``start=(x0, y0)``: warm from there (the default warm settings)."""
+    s = KktStructure(P, A, eq) if s is None else s
     x, y = np.zeros(P.shape[0]), np.zeros(A.shape[0])
+    y_warm = np.zeros(A.shape[0])
+    if start is not None:
+        x[:], y_warm[:] = start
     status, it = s.kernel()(P.data, A.data, q, np.maximum(lo, -1e30), np.minimum(hi, 1e30), x,
-                            y, max_iter, eps, 1e-9, 1.0, 10.0, False, np.zeros(0), 0.0)
+                            y, max_iter, eps, 1e-9, 1.0, 10.0, False, np.zeros(0), 0.0,
+                            start is not None, y_warm, IPM_DEFAULTS["warm_slack_floor"],
+                            IPM_DEFAULTS["warm_dual_floor"], IPM_DEFAULTS["warm_mu"],
+                            np.zeros(1))
     return status, it, x, y
 
 
@@ -79,6 +88,35 @@ def test_interior_point_meets_the_optimality_conditions_of_random_qps(seed):
     assert np.max(gap_u[~eq]) < 1e-6 and np.max(gap_l[~eq]) < 1e-6
     assert 0.5 * x @ Pf @ x + q @ x == pytest.approx(
         clarabel_objective(P, q, A, lo, hi, eq), rel=1e-6, abs=1e-6)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_warm_start_reaches_the_same_optimum_in_fewer_iterations(seed):
+    """Warm from the solution of a nearby QP (its cost moved by 2 %), the interior point finds
+    the new optimum (the cold solve's, and Clarabel's value) in fewer iterations; warm from
+    the QP's own solution, in no more (the start is pushed back to ``t z >= warm_mu`` on
+    every row, so even an exact start takes a few iterations). A sign slip in the warm
+    multipliers (OSQP's convention: positive on an upper bound) would start far from the
+    central path."""
+    rng = np.random.default_rng(10 + seed)
+    P, q, A, lo, hi, eq = random_qp(rng)
+    s = KktStructure(P, A, eq)
+    status, _, x_prev, y_prev = solve_structure(P, q, A, lo, hi, eq, s=s)
+    assert status == kern.SOLVED
+    q2 = q * (1.0 + 0.02 * rng.standard_normal(q.size))
+    st_cold, it_cold, x_cold, _ = solve_structure(P, q2, A, lo, hi, eq, s=s)
+    st_warm, it_warm, x_warm, _ = solve_structure(P, q2, A, lo, hi, eq, s=s,
+                                                  start=(x_prev, y_prev))
+    assert st_cold == st_warm == kern.SOLVED
+    assert it_warm < it_cold
+    Pf = (P + P.T - sp.diags(P.diagonal())).toarray()
+    value = 0.5 * x_warm @ Pf @ x_warm + q2 @ x_warm
+    assert value == pytest.approx(clarabel_objective(P, q2, A, lo, hi, eq), rel=1e-6, abs=1e-6)
+    assert np.max(np.abs(x_warm - x_cold)) < 1e-4 * (1 + np.max(np.abs(x_cold)))
+    st_same, it_same, x_same, _ = solve_structure(P, q, A, lo, hi, eq, s=s,
+                                                  start=(x_prev, y_prev))
+    assert st_same == kern.SOLVED and it_same <= it_warm
+    assert np.max(np.abs(x_same - x_prev)) < 1e-4 * (1 + np.max(np.abs(x_prev)))
 
 
 def test_infeasible_and_bad_data_are_statuses():
@@ -163,6 +201,71 @@ def test_hybrid_hands_an_unsolved_qp_to_the_interior_point(quad_setup):
     assert np.max(np.abs(np.asarray(a.inputs) - np.asarray(b.inputs))) < 2e-3
 
 
+def _record_paths(backend):
+    """The hybrid's solves, recorded as ``"held"`` (straight to the interior point) or
+    ``"after"`` (OSQP first, then the interior point) or ``"osqp"``."""
+    paths, real = [], backend.solve
+    backend.results = []
+
+    def solve():
+        result = real()
+        backend.results.append(result)
+        raw = result.raw_status
+        paths.append("held" if "held" in raw else "after" if "interior" in raw else "osqp")
+        return result
+
+    backend.solve = solve
+    return paths
+
+
+def test_hybrid_holds_the_interior_point_after_handovers_in_a_row(quad_setup):
+    """With OSQP never solving within its budget (1 iteration), the hybrid goes straight to
+    the interior point after two handovers in a row, for 2 solves, then probes OSQP again,
+    and holds twice as long after each probe that fails (2, 4, 8, ...). The held solves solve
+    the same QPs: the closed loop is Clarabel's."""
+    hybrid = mpc(quad_setup, "osqp_ipm", solver_settings={"admm_budget": 1})
+    paths = _record_paths(hybrid.backend)
+    x, plans = closed_loop(hybrid)
+    assert all(p.status is SolveStatus.SOLVED and not p.fallback for p in plans)
+    expected = ["after", "after", *["held"] * 2, "after", *["held"] * 4, "after",
+                *["held"] * 8, "after", *["held"] * 16]
+    assert paths[:len(plans)] == expected[:len(plans)]
+    reference, _ = closed_loop(mpc(quad_setup, "clarabel_qp"))
+    assert np.max(np.abs(x - reference)) < 1e-3
+
+
+def test_osqp_after_held_solves_solves_the_current_qp(quad_setup, monkeypatch):
+    """OSQP's workspace is not updated while the interior point is held: when OSQP runs
+    again, it must get every change since (vectors and matrices), and its warm start after
+    them. Its plan is then a fresh OSQP's on the same QP."""
+    from ltv_mpc.solvers.osqp_ import OsqpBackend
+
+    tight = {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 20000}
+    hybrid = mpc(quad_setup, "osqp_ipm", solver_settings={**tight, "admm_budget": 20000})
+    paths = _record_paths(hybrid.backend)
+    real = OsqpBackend.solve
+    calls = {"n": 0}
+
+    def failing_twice(self):
+        calls["n"] += 1
+        result = real(self)
+        if calls["n"] > 2:
+            return result
+        return replace(result, status=SolveStatus.MAX_ITERATIONS, iterations=20000)
+
+    monkeypatch.setattr(OsqpBackend, "solve", failing_twice)
+    x = X0.copy()
+    for _ in range(5):
+        plan = hybrid.solve(x, THETA)
+        x = np.asarray(plan.states)[1]
+    assert paths[:5] == ["after", "after", "held", "held", "osqp"]
+    fresh = OsqpBackend("osqp", tight)
+    fresh.setup(hybrid.problem)
+    expected, got = fresh.solve(), hybrid.backend.results[-1]
+    assert expected.status is SolveStatus.SOLVED and got.status is SolveStatus.SOLVED
+    assert np.max(np.abs(got.x - expected.x)) < 1e-6 * (1 + np.max(np.abs(expected.x)))
+
+
 def test_hybrid_goes_on_with_admm_when_the_interior_point_fails(quad_setup):
     hybrid = mpc(quad_setup, "osqp_ipm",
                  solver_settings={"admm_budget": 1, "ipm": {"max_iter": 1}})
@@ -205,7 +308,7 @@ s = KktStructure(P, A, np.array([True, False]))
 x, y = np.zeros(2), np.zeros(2)
 status, _ = s.kernel()(P.data, A.data, np.zeros(2), np.array([1.0, -1e30]),
                        np.array([1.0, 0.2]), x, y, 50, 1e-9, 1e-9, 1.0, 10.0,
-                       False, np.zeros(0), 0.0)
+                       False, np.zeros(0), 0.0, False, np.zeros(2), 0.03, 1e-5, 1.0, np.zeros(1))
 names = ("ipm_solve", "etree", "row_patterns")  # called from Python (the rest inside)
 stats = [getattr(kern, n).stats for n in names]
 print(json.dumps({"status": int(status), "x": x.tolist(),
@@ -317,5 +420,7 @@ def test_the_run_records_the_hybrids_settings_as_json_objects(tmp_path):
                  solver_settings={"max_iter": 5})
     agent = json.loads((tmp_path / "summary.json").read_text())["agents"][0]["solver_settings"]
     assert agent["ipm"] == {"eps": 1e-6, "max_iter": 80, "delta": 1e-9, "initial_slack": 1.0,
-                            "initial_dual": 10.0}
+                            "initial_dual": 10.0, "warm_start": True, "warm_slack_floor": 0.03,
+                            "warm_dual_floor": 1e-5, "warm_mu": 1.0}
+    assert agent["ipm_hold"] == 2 and agent["ipm_hold_after"] == 2 and agent["ipm_hold_max"] == 32
     assert agent["admm_budget"] == 5 and agent["osqp_max_iter"] == 5  # the budget in effect
