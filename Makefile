@@ -75,12 +75,13 @@ far-starts: $(STAMP)
 
 # Issue 16's tail: the quadcopter's steps in `wind` under the candidates, side by side, into
 # docs/results/tail.json, rendered into docs/tuning.md ("Cutting the tail"; -doc: render only).
-TAIL_CANDIDATES = '{"name":"osqp (default)","solver":"osqp"}' \
-	'{"name":"ipm","solver":"ipm"}' '{"name":"osqp_ipm","solver":"osqp_ipm"}' \
-	'{"name":"osqp, eps_rel=1e-2","solver":"osqp","settings":{"eps_rel":1e-2}}' \
-	'{"name":"osqp_ipm, admm_budget=40","solver":"osqp_ipm","settings":{"admm_budget":40}}' \
+TAIL_CANDIDATES = '{"name":"osqp (today)","solver":"osqp"}' \
+	'{"name":"osqp_ipm","solver":"osqp_ipm"}' '{"name":"ipm","solver":"ipm"}' \
+	'{"name":"ipm, cold start","solver":"ipm","settings":{"warm_start":false}}' \
+	'{"name":"osqp_ipm, no hold","solver":"osqp_ipm","settings":{"ipm_hold":0}}' \
+	'{"name":"osqp_ipm, no hold, cold interior point","solver":"osqp_ipm","settings":{"ipm_hold":0,"ipm":{"warm_start":false}}}' \
 	'{"name":"osqp_ipm, inner polytope","solver":"osqp_ipm","terminal":"polytope"}' \
-	'{"name":"ipm, inner polytope","solver":"ipm","terminal":"polytope"}'
+	'{"name":"osqp, eps_rel=1e-2","solver":"osqp","settings":{"eps_rel":1e-2}}'
 tail-record: $(STAMP)
 	OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 $(BIN)/python -m sim.bench.tail --rounds 5 --json docs/results/tail.json $(TAIL_CANDIDATES)
 	$(BIN)/python -m sim.bench.tail --render docs/results/tail.json docs/tuning.md

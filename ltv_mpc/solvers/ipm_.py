@@ -60,7 +60,8 @@ _STATUS = {kern.SOLVED: (SolveStatus.SOLVED, "solved"),
 
 def minimum_degree(N: int, I: np.ndarray, J: np.ndarray) -> np.ndarray:
     """An elimination order of the graph with the edges ``(I[e], J[e])`` (either direction,
-    self loops and repeats ignored) by minimum degree (exact degrees, ties to the lowest index).
+    self loops and repeats ignored) by minimum degree (exact degrees; among the nodes of the
+    minimum degree and one more, the least fill first, then the lowest index).
 
     Returns
     -------

@@ -525,11 +525,30 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
 # -- set-up (symbolic) kernels -----------------------------------------------------------------
 
 @njit(cache=True)
-def minimum_degree_order(N: int, I: Any, J: Any, order: Any) -> None:
-    """Elimination order of the graph with edges ``(I[e], J[e])`` by minimum degree.
+def _fill(i: int, N: int, adj: Any, alive: Any, nb: Any) -> int:
+    """The edges eliminating node ``i`` would add (its remaining neighbours made a clique)."""
+    k = 0
+    for w in range(N):
+        if adj[i, w] and alive[w]:
+            nb[k] = w
+            k += 1
+    fill = 0
+    for a in range(k):
+        for c in range(a + 1, k):
+            if not adj[nb[a], nb[c]]:
+                fill += 1
+    return fill
 
-    Exact degrees on a dense adjacency matrix (``N`` x ``N`` booleans), ties to the lowest
-    index: eliminating a node joins its remaining neighbours into a clique.
+
+@njit(cache=True)
+def minimum_degree_order(N: int, I: Any, J: Any, order: Any) -> None:
+    """Elimination order of the graph with edges ``(I[e], J[e])`` by minimum degree, the ties
+    (and the nodes of one degree more) broken by the least fill.
+
+    Exact degrees on a dense adjacency matrix (``N`` x ``N`` booleans): eliminating a node
+    joins its remaining neighbours into a clique. Among the nodes whose degree is at most one
+    above the minimum, the one whose elimination adds the fewest edges goes first (then the
+    lowest index). A node's fill is recomputed only after its neighbourhood changed.
     """
     adj = np.zeros((N, N), dtype=np.bool_)
     deg = np.zeros(N, dtype=np.int64)
@@ -540,31 +559,48 @@ def minimum_degree_order(N: int, I: Any, J: Any, order: Any) -> None:
             deg[i] += 1
             deg[j] += 1
     alive = np.ones(N, dtype=np.bool_)
+    fill = np.zeros(N, dtype=np.int64)
+    stale = np.ones(N, dtype=np.bool_)
     nb = np.empty(N, dtype=np.int64)
+    hood = np.empty(N, dtype=np.int64)
     for step in range(N):
-        v = -1
-        best = N + 1
+        d_min = N + 1
         for i in range(N):
-            if alive[i] and deg[i] < best:
-                best = deg[i]
+            if alive[i] and deg[i] < d_min:
+                d_min = deg[i]
+        v = -1
+        for i in range(N):
+            if not alive[i] or deg[i] > d_min + 1:
+                continue
+            if stale[i]:
+                fill[i] = _fill(i, N, adj, alive, nb)
+                stale[i] = False
+            if v < 0 or fill[i] < fill[v]:
                 v = i
         order[step] = v
         alive[v] = False
         k = 0
         for w in range(N):
             if adj[v, w] and alive[w]:
-                nb[k] = w
+                hood[k] = w
                 k += 1
         for a in range(k):
-            w = nb[a]
+            w = hood[a]
             adj[w, v] = False
             deg[w] -= 1
             for c in range(a + 1, k):
-                u = nb[c]
+                u = hood[c]
                 if not adj[w, u]:
                     adj[w, u] = adj[u, w] = True
                     deg[w] += 1
                     deg[u] += 1
+        # the fill of v's neighbours and of theirs may have changed
+        for a in range(k):
+            w = hood[a]
+            stale[w] = True
+            for u in range(N):
+                if adj[w, u]:
+                    stale[u] = True
 
 
 @njit(cache=True)
