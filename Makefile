@@ -75,8 +75,8 @@ far-starts: $(STAMP)
 
 # Issue 16's tail: the quadcopter's steps in `wind` under the candidates, side by side, into
 # docs/results/tail.json, rendered into docs/tuning.md ("Cutting the tail"; -doc: render only).
-TAIL_CANDIDATES = '{"name":"osqp (today)","solver":"osqp"}' \
-	'{"name":"osqp_ipm","solver":"osqp_ipm"}' '{"name":"ipm","solver":"ipm"}' \
+TAIL_CANDIDATES = '{"name":"osqp (the previous default)","solver":"osqp"}' \
+	'{"name":"osqp_ipm (default)","solver":"osqp_ipm"}' '{"name":"ipm","solver":"ipm"}' \
 	'{"name":"ipm, cold start","solver":"ipm","settings":{"warm_start":false}}' \
 	'{"name":"osqp_ipm, no hold","solver":"osqp_ipm","settings":{"ipm_hold":0}}' \
 	'{"name":"osqp_ipm, no hold, cold interior point","solver":"osqp_ipm","settings":{"ipm_hold":0,"ipm":{"warm_start":false}}}' \

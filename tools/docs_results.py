@@ -63,7 +63,7 @@ def run_cases() -> None:
     RESULTS.mkdir(parents=True, exist_ok=True)
     for stem, name, overrides, _ in (*CASES, *((f, n, {}, "") for f, n in FLEET_CASES)):
         scenario = replace(load_scenario(name), **overrides)
-        summary = run_scenario(scenario).summary
+        summary = run_scenario(scenario, solver="osqp").summary  # the reproduction's solver
         path = RESULTS / f"{stem}.json"
         path.write_text(json.dumps(summary, indent=2, default=str) + "\n", encoding="utf-8")
         print(path, file=sys.stderr)

@@ -2,17 +2,23 @@
 
 ``ipm``
     A Mehrotra predictor-corrector interior point (:mod:`ltv_mpc.solvers.ipm_kernels`), set up
-    once per agent: the KKT pattern, a minimum-degree ordering and the symbolic LDL^T are
-    computed at :meth:`IpmBackend.setup`; each solve only refactors numerically. Its work
-    hardly depends on the active set or the conditioning: about 10-15 iterations of one
+    once per agent: the KKT pattern, its ordering and the symbolic LDL^T are computed at
+    :meth:`IpmBackend.setup`; each solve only refactors numerically. It starts warm from the
+    controller's warm start (the shifted previous plan and multipliers). Its work hardly
+    depends on the active set or the conditioning: a handful of iterations of one
     factorization and two triangular solves each, where ADMM may need hundreds.
-``osqp_ipm``
+``osqp_ipm`` (the default)
     OSQP with an iteration budget (``admm_budget``); a QP that OSQP does not solve within it is
-    solved by the interior point from scratch. The easy steps keep OSQP's warm-started speed;
-    the hard ones (theta moving, many inputs saturating) cost one interior-point solve.
+    solved by the interior point, warm from OSQP's iterate. After ``ipm_hold_after`` such
+    handovers in a row it goes straight to the interior point for ``ipm_hold`` solves, then
+    lets OSQP try again (a probe), holding twice as long after each probe OSQP fails, up to
+    ``ipm_hold_max``; a QP OSQP solves ends the hold. The easy steps keep OSQP's warm-started
+    speed; the hard ones (theta moving, many inputs saturating, a gust) cost one interior-point
+    solve. OSQP's workspace is brought up to date only when OSQP runs.
 
-Both are pure QP backends (``conic = False``): the ellipsoidal terminal set comes as cutting
-planes or as the inner polytope (``terminal="polytope"``, no re-solves).
+Both are pure QP backends (``conic = False``) that take the ellipsoidal terminal set exactly
+when the cutting planes publish it (:attr:`QPProblem.terminal_ellipsoid`), or the inner
+polytope (``terminal="polytope"``).
 """
 
 from __future__ import annotations
@@ -48,7 +54,9 @@ IPM_DEFAULTS: dict[str, Any] = {"eps": 1e-6, "max_iter": 80, "delta": 1e-9,
                                 "warm_start": True, "warm_slack_floor": 0.03,
                                 "warm_dual_floor": 1e-5, "warm_mu": 1.0}
 
-#: The hybrid's own setting: OSQP's iteration budget before the interior point takes over.
+#: The hybrid's own settings: OSQP's iteration budget before the interior point takes over;
+#: after ``ipm_hold_after`` handovers in a row, the solves that go straight to the interior
+#: point (``ipm_hold``, doubled after each probe OSQP fails, at most ``ipm_hold_max``; 0: never).
 HYBRID_DEFAULTS: dict[str, Any] = {"admm_budget": 10, "ipm_hold": 2, "ipm_hold_after": 2,
                                    "ipm_hold_max": 32}
 
@@ -471,9 +479,10 @@ class HybridBackend(OsqpBackend):
 
     ``settings`` are OSQP's (its ``max_iter``, recorded as ``osqp_max_iter``, bounds the
     iterations of OSQP continued after a failed interior point; each first OSQP solve stops at
-    ``admm_budget``), the hybrid's ``admm_budget`` and the interior point's under the key
-    ``"ipm"`` (a mapping of :data:`IPM_DEFAULTS` keys). ``iterations`` of a result counts both
-    solvers' iterations; ``ipm_solves`` counts the solves the interior point took over.
+    ``admm_budget``), the hybrid's (:data:`HYBRID_DEFAULTS`) and the interior point's under the
+    key ``"ipm"`` (a mapping of :data:`IPM_DEFAULTS` keys). ``iterations`` of a result counts
+    both solvers' iterations; ``ipm_solves`` counts the interior point's solves (handed over or
+    held).
     """
 
     def __init__(self, name: str, settings: Mapping[str, Any]) -> None:

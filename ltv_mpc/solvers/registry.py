@@ -24,9 +24,10 @@ logger = logging.getLogger(__name__)
 ALL_SOLVERS_EXTRA = "solvers"
 
 #: The backend of ``MPC(solver=...)`` and of a scenario without ``solver``: OSQP, native and
-#: warm-started. ``"ipm"`` and ``"osqp_ipm"`` (:mod:`ltv_mpc.solvers.ipm_`) trade a slower
-#: median step for a shorter worst one (docs/tuning.md, "Cutting the tail").
-DEFAULT_SOLVER = "osqp"
+#: warm-started, within an iteration budget, then the interior point, warm
+#: (:mod:`ltv_mpc.solvers.ipm_`): OSQP's median step with a bounded worst one (docs/tuning.md,
+#: "Cutting the tail"). ``"osqp"`` alone is the paper's reproduction.
+DEFAULT_SOLVER = "osqp_ipm"
 
 #: Every registered backend by name; the built-ins first, filled at import.
 _REGISTRY: dict[str, BackendInfo] = {

@@ -28,7 +28,7 @@ CASES = [
     ("weight = 0.6666666666666666", "weight = 0.9", "agent[].weight"),
     ("Q = [30.0, 30.0,", "Q = [0.0, 30.0,", "agent[0].Q"),
     ("R = [1.0, 1.0, 1.0, 1.0]", "R = [1.0, 1.0]", "agent[0].R"),
-    ('solver = "osqp"', 'solver = "nosuch"', "solver"),
+    ('solver = "osqp_ipm"', 'solver = "nosuch"', "solver"),
     ('terminal = "ellipsoid"', 'terminal = "box"', "terminal"),
     ('name = "wind"', 'name = "../../etc/x"', "name"),
     ("velocity = [0.0, 0.0, 0.0]", "velocity = [20.0, 0.0, 0.0]", "agent[0].velocity"),

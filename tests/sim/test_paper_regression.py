@@ -1,13 +1,16 @@
 """The paper's three scenarios give the results they gave before the redesign.
 
 Reference values: ``ltv-mpc simulate NAME --no-plots --json -`` on commit 767827a (the last
-commit before the library redesign of issues 13-18), osqp. What must not move: θ updates,
-messages, rendezvous and touchdown times (exact: they are sample times), the landing offset
-(within 1 mm with ``solver="osqp"``, the reproduction's solver; the plant's RK4 now shares the
-controller's arithmetic, which moves the offset by less than 1e-9 m).
+commit before the library redesign of issues 13-18), osqp. What must not move on
+``solver="osqp"``, the reproduction's solver: θ updates, messages, rendezvous and touchdown
+times (exact: they are sample times), the landing offset (within 1 mm; the plant's RK4 now
+shares the controller's arithmetic, which moves the offset by less than 1e-9 m).
+
+The scenarios' own solver is the default, ``osqp_ipm``.
 
 On the interior-point backends (``ipm``, and ``osqp_ipm``: OSQP, and the interior point for
-the QPs OSQP does not solve within its iteration budget) the scenarios must land on the
+the QPs OSQP does not solve within its iteration budget, held while OSQP keeps leaving them to
+it) the scenarios must land on the
 platform after rendezvous with θ updates within 2 of OSQP's (issue 16's criterion for its tail
 candidates). They solve the hard QPs to 1e-6 where OSQP stops at 1e-3, and follow the near-exact
 QP's closed loop more closely: ``wind-no-terminal`` then sends 23 updates, as OSQP at 1e-6 and
@@ -32,9 +35,7 @@ REFERENCE = {
 @pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(REFERENCE))
 def test_paper_scenario_unchanged(name: str) -> None:
-    scenario = builtin(name)
-    assert scenario.solver == "osqp"  # the reproduction pins its solver
-    s = run_scenario(scenario).summary
+    s = run_scenario(builtin(name), solver="osqp").summary
     updates, messages, rendezvous, touchdown, offset = REFERENCE[name]
     assert (s["theta_updates"], s["messages_sent"]) == (updates, messages)
     assert s["rendezvous"] and s["rendezvous_time"] == pytest.approx(rendezvous, abs=1e-9)
