@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 export MPLBACKEND := Agg
 
-.PHONY: demo test bench lint typecheck layers docs notebooks docs-figures docs-results bench-record envelope-data docs-envelope docs-scale fleet-scaling fleet-scaling-doc far-starts far-starts-doc tail-record tail-doc clean
+.PHONY: demo test bench lint typecheck layers docs notebooks docs-figures docs-results bench-record envelope-data docs-envelope docs-scale fleet-scaling fleet-scaling-doc far-starts far-starts-doc tail-record tail-doc campaign-tail-record campaign-tail-doc clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -88,6 +88,14 @@ tail-record: $(STAMP)
 
 tail-doc: $(STAMP)
 	$(BIN)/python -m sim.bench.tail --render docs/results/tail.json docs/tuning.md
+
+# The landers' step times over the campaign's gusts, backend against backend (long: 94 runs x 3).
+campaign-tail-record: $(STAMP)
+	OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 $(BIN)/python -m benchmarks.campaign_tail --runs 200 --json docs/results/campaign-tail.json
+	$(BIN)/python -m benchmarks.campaign_tail --render docs/results/campaign-tail.json docs/tuning.md
+
+campaign-tail-doc: $(STAMP)
+	$(BIN)/python -m benchmarks.campaign_tail --render docs/results/campaign-tail.json docs/tuning.md
 
 far-starts-doc: $(STAMP)
 	$(BIN)/python -m benchmarks.far_starts --render docs/results/far-starts.json docs/tuning.md

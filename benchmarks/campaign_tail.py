@@ -13,10 +13,13 @@ Usage::
 
     python -m benchmarks.campaign_tail [--runs 100] [--seed 0] [--backends osqp,ipm,osqp_ipm]
                                        [--json FILE]
+    python -m benchmarks.campaign_tail --render JSON PAGE
 
 It prints, per backend, the median over the runs of each statistic, the share of runs whose
 worst step is within 2.5 ms and whose p99 is within 1.5 ms (issue 16's targets; one run is
-one sample, so a preempted step counts), and the landing figures.
+one sample, so a preempted step counts), and the landing figures. The saved JSON records the
+command and the load average after the run; ``--render`` writes its summaries into the block
+between :data:`BEGIN` and :data:`END` of a Markdown page.
 """
 
 from __future__ import annotations
@@ -33,6 +36,8 @@ from sim.bench.blocks import writable
 
 #: Issue 16's targets, in milliseconds.
 MAX_MS, P99_MS = 2.5, 1.5
+#: The markers of the rendered block.
+BEGIN, END = "<!-- campaign-tail:begin -->", "<!-- campaign-tail:end -->"
 
 
 def run_once(scenario: Any, backend: str) -> dict[str, Any]:
@@ -64,6 +69,40 @@ def summarize(rows: list[dict[str, Any]], backend: str) -> dict[str, Any]:
             "fallback_steps": int(sum(r[backend]["fallback_steps"] for r in rows))}
 
 
+def render(record: dict[str, Any], source: str = "docs/results/campaign-tail.json") -> str:
+    """The saved record's Markdown: the command, then per backend the medians over the runs,
+    the ratio of its median to the first backend's, the shares within the targets and the
+    landings."""
+    summaries = record["summaries"]
+    first = summaries[0]
+    load = record.get("load_average")
+    load_text = "" if not load else f", load average after the run {load[0]:.2f}"
+    lines = [f"`{record['command']}` (seed {record['seed']}: {first['runs']} of the "
+             f"{record['drawn']} drawn runs have a wind and no fault; BLAS and OpenMP pinned to "
+             f"one thread{load_text}; saved in `{source}`). Medians over the runs of the "
+             "lander's median / p99 / max step:", ""]
+    for sm in summaries:
+        m = sm["median_of"]
+        ratio = m["median"] / first["median_of"]["median"]
+        lines.append(
+            f"* `{sm['backend']}`: {m['median']:.3f} / {m['p99']:.2f} / {m['max']:.2f} ms "
+            f"(median {ratio:.2f}x `{first['backend']}`'s); max <= {MAX_MS} ms in "
+            f"{100 * sm['share_max_within']:.0f} % of the runs, p99 <= {P99_MS} ms in "
+            f"{100 * sm['share_p99_within']:.0f} %; worst single step "
+            f"{sm['worst_of_max']:.2f} ms; landed {sm['landed']} of {sm['runs']}, "
+            f"{sm['fallback_steps']} fallback steps.")
+    return "\n".join(lines) + "\n"
+
+
+def _load() -> list[float] | None:
+    try:
+        import os
+
+        return list(os.getloadavg())
+    except (AttributeError, OSError):
+        return None
+
+
 def _fail(message: str) -> int:
     print(f"python -m benchmarks.campaign_tail: {message}", file=sys.stderr)
     return 2
@@ -85,7 +124,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--backends", default="osqp,ipm,osqp_ipm",
                    help="comma-separated (default osqp,ipm,osqp_ipm)")
     p.add_argument("--json", type=Path, help="save the rows and the summaries here")
+    p.add_argument("--render", nargs=2, type=Path, metavar=("JSON", "PAGE"),
+                   help="render a saved JSON into the page's marked block and stop")
     args = p.parse_args(argv)
+    if args.render:
+        from sim.bench.blocks import render_block
+
+        source = str(args.render[0])
+        problem = render_block(args.render[0], args.render[1], BEGIN, END,
+                               lambda record: render(record, source))
+        return 0 if problem is None else _fail(f"--render: {problem}")
     if args.runs < 1:
         return _fail(f"--runs: got {args.runs}, expected an integer >= 1")
     if args.seed < 0:
@@ -122,7 +170,11 @@ def main(argv: list[str] | None = None) -> int:
               f"in {100 * sm['share_p99_within']:.0f} % of the runs; landed {sm['landed']}/"
               f"{sm['runs']}, {sm['fallback_steps']} fallback steps")
     if args.json is not None:
-        args.json.write_text(json.dumps({"seed": args.seed, "drawn": args.runs,
+        command = "python -m benchmarks.campaign_tail " + " ".join(
+            ["--runs", str(args.runs), "--seed", str(args.seed), "--backends",
+             ",".join(backends)])
+        args.json.write_text(json.dumps({"command": command, "seed": args.seed,
+                                         "drawn": args.runs, "load_average": _load(),
                                          "summaries": summaries, "rows": rows}, indent=1)
                              + "\n", encoding="utf-8")
     return 0

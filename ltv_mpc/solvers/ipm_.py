@@ -389,6 +389,8 @@ class InteriorPoint:
                 self._c -= np.take(origin, self._xN, out=self._c_origin)
                 alpha += float(origin[lay.s_col])
         status, iterations = self._call(problem, q, l, u, int(s["max_iter"]), exact, alpha, warm)
+        if status != kern.SOLVED:
+            self._lc[0] = 0.0  # a failed solve's multiplier (huge, tiny, NaN) starts no solve
         return int(status), int(iterations), x.copy(), self._y.copy()
 
     def _call(self, problem: QPProblem, q: FloatArray, l: FloatArray, u: FloatArray,
@@ -596,7 +598,8 @@ class HybridBackend(OsqpBackend):
         verdict), warm from OSQP's iterate; and should the interior point fail too, OSQP on
         from its own iterate up to ``osqp_max_iter`` (or, after an infeasibility verdict, that
         verdict). For ``ipm_hold`` solves after the interior point took over, it goes straight
-        to the interior point, warm from the warm start given."""
+        to the interior point, warm from the warm start given; should that fail, OSQP solves
+        the QP (within its budget, then on up to ``osqp_max_iter``) and the hold ends."""
         start = time.perf_counter()
         held = self._hold_left > 0 and self._warm_given and self._problem is not None and (
             self._deadline is None or start < self._deadline)
@@ -606,7 +609,7 @@ class HybridBackend(OsqpBackend):
             got = self._interior(None, self._x_warm, self._y_warm, start, "held")
             if got is not None:
                 return got
-            self._hold_left = 0
+            self._hold = self._hold_left = self._streak = 0
         self._warm_given = False
         first = self._run_osqp()
         handed = (first.status is not SolveStatus.SOLVED and first.iterations >= self._budget()
@@ -616,6 +619,9 @@ class HybridBackend(OsqpBackend):
             if first.status is SolveStatus.SOLVED:
                 self._hold = self._hold_left = self._streak = 0
             return first
+        if held:  # the interior point has just failed on this QP: OSQP goes on
+            return self._admm_on(first, self._failed[0], self._failed[1], start,
+                                 self._failed[2])
         if self._deadline is not None and time.perf_counter() >= self._deadline:
             return first  # the budget is spent: no interior point (the status is not SOLVED)
         x0 = None

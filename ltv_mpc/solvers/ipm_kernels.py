@@ -208,7 +208,12 @@ def _warm_pair(t: float, z: float, t_floor: float, z_floor: float,
                mu_floor: float) -> tuple[float, float]:
     """A warm start's slack and multiplier: at least ``t_floor`` and ``z_floor``, and with
     ``t z >= mu_floor``, the smaller of the two raised (an active row keeps its multiplier and
-    gets a small slack, an inactive one keeps its slack and gets a small multiplier)."""
+    gets a small slack, an inactive one keeps its slack and gets a small multiplier). A
+    non-finite value (a failed solve's) counts as zero."""
+    if not np.isfinite(t):
+        t = 0.0
+    if not np.isfinite(z):
+        z = 0.0
     t = max(t, t_floor)
     z = max(z, z_floor)
     if t * z < mu_floor:
@@ -297,7 +302,7 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
         y[e] = 0.0
     if warm:
         for r in range(m):
-            if is_eq[r]:
+            if is_eq[r] and np.isfinite(y_warm[r]):
                 y[eq_index[r]] = y_warm[r]
     k_soc = soc_cols.shape[0]
     sw, sgw, stmp = soc_work[0], soc_work[1], soc_work[2]

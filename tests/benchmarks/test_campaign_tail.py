@@ -37,3 +37,27 @@ def test_bad_flags_are_one_line_errors(argv, flag, capsys):
     assert campaign_tail.main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith(f"python -m benchmarks.campaign_tail: {flag}") and "\n" not in err
+
+
+def test_render_writes_the_saved_summaries_into_the_marked_block(tmp_path):
+    """The page's block is what the saved record renders to: each backend's medians and its
+    median's ratio to the first backend's, computed from the record (none typed)."""
+    summary = {"runs": 2, "landers": 2, "worst_of_max": 3.0, "share_max_within": 0.5,
+               "share_p99_within": 1.0, "landed": 2, "fallback_steps": 0}
+    record = {"command": "python -m benchmarks.campaign_tail --runs 4", "seed": 0, "drawn": 4,
+              "load_average": [0.5, 0.5, 0.5], "rows": [],
+              "summaries": [{**summary, "backend": "osqp",
+                             "median_of": {"median": 0.25, "p99": 2.0, "max": 2.5}},
+                            {**summary, "backend": "osqp_ipm",
+                             "median_of": {"median": 0.275, "p99": 1.2, "max": 1.3}}]}
+    saved, page = tmp_path / "ct.json", tmp_path / "page.md"
+    saved.write_text(json.dumps(record))
+    page.write_text(f"before\n{campaign_tail.BEGIN}\nold\n{campaign_tail.END}\nafter\n")
+    assert campaign_tail.main(["--render", str(saved), str(page)]) == 0
+    text = page.read_text()
+    assert "old" not in text and text.startswith("before\n") and text.endswith("after\n")
+    assert "`osqp_ipm`: 0.275 / 1.20 / 1.30 ms (median 1.10x `osqp`'s)" in text
+    assert "max <= 2.5 ms in 50 % of the runs" in text
+    damaged = tmp_path / "bad.json"
+    damaged.write_text("{}")
+    assert campaign_tail.main(["--render", str(damaged), str(page)]) == 2

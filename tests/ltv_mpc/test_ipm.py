@@ -119,6 +119,25 @@ def test_a_warm_start_reaches_the_same_optimum_in_fewer_iterations(seed):
     assert np.max(np.abs(x_same - x_prev)) < 1e-4 * (1 + np.max(np.abs(x_prev)))
 
 
+def test_a_failed_solves_multipliers_start_no_solve():
+    """After a failed solve the multipliers of the warm start may be NaN, infinite or huge
+    (an infeasible QP drives them up): the next solve still starts strictly inside and finds
+    the optimum. Each pair starts positive, off the boundary (``t z >= warm_mu``)."""
+    rng = np.random.default_rng(3)
+    P, q, A, lo, hi, eq = random_qp(rng)
+    s = KktStructure(P, A, eq)
+    _, _, x_ref, y_ref = solve_structure(P, q, A, lo, hi, eq, s=s)
+    bad = y_ref.copy()
+    bad[::3], bad[1::3] = np.nan, np.inf
+    status, _, x, _ = solve_structure(P, q, A, lo, hi, eq, s=s, start=(x_ref, bad))
+    assert status == kern.SOLVED and np.max(np.abs(x - x_ref)) < 1e-4 * (1 + np.abs(x_ref).max())
+    pair = kern._warm_pair.py_func
+    for t, z in [(np.nan, 1.0), (0.5, np.nan), (-np.inf, np.inf), (-2.0, 0.0), (3.0, 1e9)]:
+        t2, z2 = pair(t, z, 0.03, 1e-5, 1.0)
+        assert np.isfinite(t2) and np.isfinite(z2) and t2 >= 0.03 and z2 >= 1e-5
+        assert t2 * z2 >= 1.0 - 1e-12
+
+
 def test_infeasible_and_bad_data_are_statuses():
     rng = np.random.default_rng(0)
     P, q, A, lo, hi, eq = random_qp(rng)
@@ -232,6 +251,33 @@ def test_hybrid_holds_the_interior_point_after_handovers_in_a_row(quad_setup):
     assert paths[:len(plans)] == expected[:len(plans)]
     reference, _ = closed_loop(mpc(quad_setup, "clarabel_qp"))
     assert np.max(np.abs(x - reference)) < 1e-3
+
+
+def test_a_held_interior_point_that_fails_hands_the_qp_to_osqp_alone(quad_setup, monkeypatch):
+    """A held solve whose interior point fails is solved by OSQP (its budget, then on), not by
+    a second interior point on the same QP, and the hold ends."""
+    from ltv_mpc.solvers.ipm_ import InteriorPoint
+
+    hybrid = mpc(quad_setup, "osqp_ipm", solver_settings={"admm_budget": 1})
+    paths = _record_paths(hybrid.backend)
+    real, calls = InteriorPoint.solve, {"n": 0}
+
+    def third_fails(self, *args, **kwargs):
+        calls["n"] += 1
+        got = real(self, *args, **kwargs)
+        return (kern.NUMERICAL, *got[1:]) if calls["n"] == 3 else got
+
+    monkeypatch.setattr(InteriorPoint, "solve", third_fails)
+    x = X0.copy()
+    for _ in range(5):
+        plan = hybrid.solve(x, THETA)
+        assert plan.status is SolveStatus.SOLVED and not plan.fallback
+        x = np.asarray(plan.states)[1]
+    # after, after, held (fails: OSQP on), then OSQP first again (the hold ended)
+    assert paths[:4] == ["after", "after", "after", "after"]
+    assert "ADMM on" in hybrid.backend.results[2].raw_status
+    # one interior point per backend solve (cut re-solves included), none twice
+    assert calls["n"] == len(hybrid.backend.results)
 
 
 def test_osqp_after_held_solves_solves_the_current_qp(quad_setup, monkeypatch):
