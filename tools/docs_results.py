@@ -129,8 +129,9 @@ def _solvers() -> str:
 
 def readme_block() -> str:
     """The README's results block (between the markers)."""
-    return ("Our runs of the paper's scenarios (`make docs-results`: `ltv-mpc simulate NAME`, "
-            f"{_solvers()}; saved in `docs/results/`), beside what the paper reports:\n\n"
+    return ("Our runs of the paper's scenarios (`make docs-results`: `ltv-mpc simulate NAME "
+            f"--solver {_solvers()}`, the reproduction's solver; saved in `docs/results/`), "
+            "beside what the paper reports:\n\n"
             + scenario_table()
             + "\n\nWhy they differ, the step times and the benchmark ratios: "
             "[docs/results.md](docs/results.md), [docs/benchmark.md](docs/benchmark.md).\n")

@@ -168,10 +168,11 @@ class MPC:
     Q, R
         Stage weights: diagonals (lengths nx, nu) or full matrices, positive definite.
     solver
-        ``"osqp"`` (native, default), ``"ipm"`` (an interior point on the QP's fixed pattern
-        that takes the terminal ellipsoid exactly), ``"osqp_ipm"`` (OSQP, and that interior
-        point for a QP OSQP does not solve within 10 iterations), ``"clarabel"`` (native, exact
-        cones) or any qpsolvers backend name (``"piqp"``, ``"daqp"``, ...).
+        ``"osqp_ipm"`` (the default: OSQP, and an interior point of the package's own, warm,
+        for a QP OSQP does not solve within 10 iterations, held while OSQP keeps leaving them),
+        ``"osqp"`` (native, the paper's reproduction), ``"ipm"`` (the interior point alone, on
+        the QP's fixed pattern, taking the terminal ellipsoid exactly), ``"clarabel"`` (native,
+        exact cones) or any qpsolvers backend name (``"piqp"``, ``"daqp"``, ...).
     terminal
         ``"ellipsoid"`` (default), ``"polytope"`` or ``"none"``.
     terminal_weight

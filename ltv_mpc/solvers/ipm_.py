@@ -11,7 +11,7 @@
     OSQP with an iteration budget (``admm_budget``); a QP that OSQP does not solve within it is
     solved by the interior point, warm from OSQP's iterate. After ``ipm_hold_after`` such
     handovers in a row it goes straight to the interior point for ``ipm_hold`` solves, then
-    lets OSQP try again (a probe), holding twice as long after each probe OSQP fails, up to
+    lets OSQP try again (a probe); after a probe OSQP fails it holds again, twice as long up to
     ``ipm_hold_max``; a QP OSQP solves ends the hold. The easy steps keep OSQP's warm-started
     speed; the hard ones (theta moving, many inputs saturating, a gust) cost one interior-point
     solve. OSQP's workspace is brought up to date only when OSQP runs.
@@ -56,9 +56,10 @@ IPM_DEFAULTS: dict[str, Any] = {"eps": 1e-6, "max_iter": 80, "delta": 1e-9,
 
 #: The hybrid's own settings: OSQP's iteration budget before the interior point takes over;
 #: after ``ipm_hold_after`` handovers in a row, the solves that go straight to the interior
-#: point (``ipm_hold``, doubled after each probe OSQP fails, at most ``ipm_hold_max``; 0: never).
-HYBRID_DEFAULTS: dict[str, Any] = {"admm_budget": 10, "ipm_hold": 2, "ipm_hold_after": 2,
-                                   "ipm_hold_max": 32}
+#: point (``ipm_hold``; 0: never), doubled after each probe OSQP fails, up to ``ipm_hold_max``
+#: (by default equal: no doubling).
+HYBRID_DEFAULTS: dict[str, Any] = {"admm_budget": 10, "ipm_hold": 4, "ipm_hold_after": 2,
+                                   "ipm_hold_max": 4}
 
 _STATUS = {kern.SOLVED: (SolveStatus.SOLVED, "solved"),
            kern.MAX_ITER: (SolveStatus.MAX_ITERATIONS, "maximum iterations reached"),
@@ -479,12 +480,14 @@ class IpmBackend:
 class HybridBackend(OsqpBackend):
     """OSQP up to ``admm_budget`` iterations, then the interior point (``solver="osqp_ipm"``).
 
-    ``settings`` are OSQP's (its ``max_iter``, recorded as ``osqp_max_iter``, bounds the
+    ``settings`` are OSQP's (its ``max_iter``, or ``osqp_max_iter`` when given, bounds the
     iterations of OSQP continued after a failed interior point; each first OSQP solve stops at
-    ``admm_budget``), the hybrid's (:data:`HYBRID_DEFAULTS`) and the interior point's under the
-    key ``"ipm"`` (a mapping of :data:`IPM_DEFAULTS` keys). ``iterations`` of a result counts
-    both solvers' iterations; ``ipm_solves`` counts the interior point's solves (handed over or
-    held).
+    ``admm_budget``, which :attr:`settings` records as OSQP's ``max_iter``, beside
+    ``osqp_max_iter``: the recorded settings given back are the same settings), the hybrid's
+    (:data:`HYBRID_DEFAULTS`; ``ipm_hold_max`` at least ``ipm_hold``) and the interior
+    point's under the key ``"ipm"`` (a mapping of :data:`IPM_DEFAULTS` keys). ``iterations``
+    of a result counts both solvers' iterations; ``ipm_solves`` counts the interior point's
+    solves (handed over or held).
     """
 
     def __init__(self, name: str, settings: Mapping[str, Any]) -> None:
@@ -494,10 +497,16 @@ class HybridBackend(OsqpBackend):
             raise bad_value("solver_settings['ipm']", ipm, "a mapping of interior-point settings")
         own = _settings({k: given.pop(k) for k in list(given) if k in HYBRID_DEFAULTS},
                         HYBRID_DEFAULTS)
-        osqp_max_iter = given.get("max_iter", DEFAULT_SETTINGS["max_iter"])
+        if own["ipm_hold"] > 0 and own["ipm_hold_max"] < own["ipm_hold"]:
+            raise bad_value("solver_settings['ipm_hold_max']", own["ipm_hold_max"],
+                            f"an integer >= ipm_hold ({own['ipm_hold']})")
+        # OSQP's own limit: "osqp_max_iter" (as the run records it) or OSQP's "max_iter"
+        key = "osqp_max_iter" if "osqp_max_iter" in given else "max_iter"
+        osqp_max_iter = given.pop("osqp_max_iter", given.get("max_iter",
+                                                             DEFAULT_SETTINGS["max_iter"]))
         if isinstance(osqp_max_iter, bool) or not isinstance(osqp_max_iter, int) \
                 or osqp_max_iter < 1:
-            raise bad_value("solver_settings['max_iter']", osqp_max_iter, "an integer >= 1")
+            raise bad_value(f"solver_settings[{key!r}]", osqp_max_iter, "an integer >= 1")
         budget = min(int(own["admm_budget"]), osqp_max_iter)
         super().__init__(name, {**given, "max_iter": budget})
         # the budget in effect (at most OSQP's max_iter), and OSQP's max_iter for the ADMM on
@@ -530,6 +539,7 @@ class HybridBackend(OsqpBackend):
         """OSQP's workspace and the interior point's KKT structure."""
         super().setup(problem)
         self._ipm.setup(problem)
+        self._deadline = None  # as OSQP's own limit after its setup
         self._x_warm, self._y_warm = np.zeros_like(problem.q), np.zeros_like(problem.l)
         self._warm_given = False
         self._hold = self._hold_left = self._streak = 0
@@ -601,28 +611,32 @@ class HybridBackend(OsqpBackend):
         to the interior point, warm from the warm start given; should that fail, OSQP solves
         the QP (within its budget, then on up to ``osqp_max_iter``) and the hold ends."""
         start = time.perf_counter()
-        held = self._hold_left > 0 and self._warm_given and self._problem is not None and (
+        holding = self._hold_left > 0
+        held = holding and self._warm_given and self._problem is not None and (
             self._deadline is None or start < self._deadline)
+        if holding and not held:  # no warm start (a reset) or no time: the hold ends
+            self._end_hold()
         if held:
             self._hold_left -= 1
             self._warm_given = False
             got = self._interior(None, self._x_warm, self._y_warm, start, "held")
             if got is not None:
                 return got
-            self._hold = self._hold_left = self._streak = 0
+            self._end_hold()
+        probe = self._hold > 0  # OSQP's first try since the hold's last held solve
         self._warm_given = False
         first = self._run_osqp()
         handed = (first.status is not SolveStatus.SOLVED and first.iterations >= self._budget()
                   and first.status is not SolveStatus.TIME_LIMIT and first.status is not
                   SolveStatus.FAILED)
         if not handed or self._problem is None:
-            if first.status is SolveStatus.SOLVED:
-                self._hold = self._hold_left = self._streak = 0
+            self._end_hold()  # solved by OSQP, or a result that is no handover
             return first
         if held:  # the interior point has just failed on this QP: OSQP goes on
             return self._admm_on(first, self._failed[0], self._failed[1], start,
                                  self._failed[2])
         if self._deadline is not None and time.perf_counter() >= self._deadline:
+            self._end_hold()
             return first  # the budget is spent: no interior point (the status is not SOLVED)
         x0 = None
         if first.x is not None:
@@ -631,16 +645,27 @@ class HybridBackend(OsqpBackend):
         got = self._interior(first, x0, first.y, start,
                              f"after {first.iterations} ADMM iterations")
         if got is not None:
-            # hold on for ipm_hold solves, twice as long after each probe OSQP fails again
-            base, cap = int(self.settings["ipm_hold"]), int(self.settings["ipm_hold_max"])
-            self._streak += 1
-            if self._streak >= int(self.settings["ipm_hold_after"]):
-                self._hold = min(base if self._hold == 0 else 2 * self._hold, max(cap, base))
-                self._hold_left = self._hold
+            self._handed_over(probe)
             return got
+        self._end_hold()
         if first.status in (SolveStatus.PRIMAL_INFEASIBLE, SolveStatus.DUAL_INFEASIBLE):
             return first  # the interior point does not contradict OSQP's verdict
         return self._admm_on(first, self._failed[0], self._failed[1], start, self._failed[2])
+
+    def _handed_over(self, probe: bool) -> None:
+        """A QP OSQP left to the interior point, which solved it: after ``ipm_hold_after`` in
+        a row, hold ``ipm_hold`` solves; after a probe that OSQP failed, twice as long as the
+        last hold, up to ``ipm_hold_max``."""
+        base, cap = int(self.settings["ipm_hold"]), int(self.settings["ipm_hold_max"])
+        self._streak += 1
+        if probe:
+            self._hold = min(2 * self._hold, cap)
+        elif self._streak >= int(self.settings["ipm_hold_after"]):
+            self._hold = base
+        self._hold_left = self._hold
+
+    def _end_hold(self) -> None:
+        self._hold = self._hold_left = self._streak = 0
 
     def _interior(self, first: SolveResult | None, x0: FloatArray | None,
                   y0: FloatArray | None, start: float, how: str) -> SolveResult | None:

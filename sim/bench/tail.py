@@ -287,10 +287,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--json", type=Path, metavar="FILE", help="write the records as JSON")
     p.add_argument("--render", nargs=2, type=Path, metavar=("JSON", "PAGE"),
                    help="render a saved JSON into the page's marked block and stop")
+    p.add_argument("--block", default="tail", metavar="NAME",
+                   help="with --render: the block between <!-- NAME:begin --> and "
+                        "<!-- NAME:end --> (tail)")
     args = p.parse_args(argv)
     if args.render:
+        if not args.block.replace("-", "").isalnum():
+            return _fail(f"--block: got {args.block!r}, expected letters, digits and dashes")
         source = str(args.render[0])
-        problem = render_block(args.render[0], args.render[1], BEGIN, END,
+        begin, end = ((BEGIN, END) if args.block == "tail"
+                      else (f"<!-- {args.block}:begin -->", f"<!-- {args.block}:end -->"))
+        problem = render_block(args.render[0], args.render[1], begin, end,
                                lambda record: render(record, source))
         return 0 if problem is None else _fail(f"--render: {problem}")
     if not args.candidates:

@@ -10,7 +10,7 @@ A scenario file::
     eta = 0.1                   # theta step, m
     epsilon = 0.1               # rendezvous (m^2) and stopping (m) tolerance
     terminal = "ellipsoid"      # "ellipsoid" | "polytope" | "none"
-    solver = "osqp"             # "osqp", "ipm", "osqp_ipm", "clarabel", or any qpsolvers name
+    solver = "osqp_ipm"         # the default; "osqp", "ipm", "clarabel", any qpsolvers name
     mode = "sequential"         # or "parallel"
     alpha_policy = "lemma2"     # "lemma2" | "capped" | "fixed"
     platform_height = 0.0       # optional: Theta's plane (the deck) above the water z = 0, m

@@ -248,3 +248,32 @@ def test_the_tail_tool_answers_bad_input_in_one_line(argv, field, capsys):
     assert main(["--scenario", "nominal", *argv] if argv[0] != "--scenario" else argv) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("python -m sim.bench.tail: ") and field in err and "\n" not in err
+
+
+def test_the_tail_tool_renders_into_the_named_block_only(tmp_path):
+    """``--render JSON PAGE --block NAME`` writes the saved record between NAME's markers and
+    leaves the other blocks as they were (the quadcopter's and the boat's records share a
+    page); a name that is not letters, digits and dashes is a one-line error."""
+    import json
+
+    from sim.bench.tail import main
+
+    record = {"command": "python -m sim.bench.tail --agent boat", "scenario": "wind",
+              "agent": "boat", "load_average": [0.5, 0.5, 0.5], "pinning": {},
+              "records": [{"name": "osqp", "rounds": 1,
+                           "step_ms": {"median": 0.2, "p99": 0.5, "max": 0.6,
+                                       "round_max": [0.6]},
+                           "step_ms_min_of_rounds": None,
+                           "iterations": {"sum": 10, "max": 3},
+                           "tail": {"steps_above": 0, "of_steps": 5},
+                           "landed": [True], "theta_updates": 0, "rendezvous_time": 6.6,
+                           "touchdown_time": 6.7, "landing_offset_xy": 0.0075,
+                           "fallback_steps": 0}]}
+    saved, page = tmp_path / "boat.json", tmp_path / "page.md"
+    saved.write_text(json.dumps(record))
+    page.write_text("<!-- tail:begin -->\nquad\n<!-- tail:end -->\n"
+                    "<!-- tail-boat:begin -->\nold\n<!-- tail-boat:end -->\n")
+    assert main(["--render", str(saved), str(page), "--block", "tail-boat"]) == 0
+    text = page.read_text()
+    assert "quad" in text and "old" not in text and "| osqp | 0.200 / 0.50 / 0.60 |" in text
+    assert main(["--render", str(saved), str(page), "--block", "a b"]) == 2

@@ -237,20 +237,49 @@ def _record_paths(backend):
     return paths
 
 
-def test_hybrid_holds_the_interior_point_after_handovers_in_a_row(quad_setup):
+@pytest.mark.parametrize(("settings", "holds"), [
+    ({}, [4, 4, 4, 4]),  # the default: hold 4, probe, hold 4 again
+    ({"ipm_hold": 2, "ipm_hold_max": 32}, [2, 4, 8, 16]),  # twice as long after each probe
+    ({"ipm_hold": 1, "ipm_hold_after": 3, "ipm_hold_max": 2}, [1, 2, 2, 2]),
+    ({"ipm_hold": 0}, [])])  # no hold
+def test_hybrid_holds_the_interior_point_after_handovers_in_a_row(quad_setup, settings, holds):
     """With OSQP never solving within its budget (1 iteration), the hybrid goes straight to
-    the interior point after two handovers in a row, for 2 solves, then probes OSQP again,
-    and holds twice as long after each probe that fails (2, 4, 8, ...). The held solves solve
-    the same QPs: the closed loop is Clarabel's."""
-    hybrid = mpc(quad_setup, "osqp_ipm", solver_settings={"admm_budget": 1})
+    the interior point after ``ipm_hold_after`` handovers in a row, for ``ipm_hold`` solves,
+    then probes OSQP again, holding again after each probe that fails (twice as long, up to
+    ``ipm_hold_max``). The held solves solve the same QPs: the closed loop is Clarabel's."""
+    hybrid = mpc(quad_setup, "osqp_ipm", solver_settings={"admm_budget": 1, **settings})
     paths = _record_paths(hybrid.backend)
-    x, plans = closed_loop(hybrid)
+    x, plans = closed_loop(hybrid, steps=30)
     assert all(p.status is SolveStatus.SOLVED and not p.fallback for p in plans)
-    expected = ["after", "after", *["held"] * 2, "after", *["held"] * 4, "after",
-                *["held"] * 8, "after", *["held"] * 16]
-    assert paths[:len(plans)] == expected[:len(plans)]
-    reference, _ = closed_loop(mpc(quad_setup, "clarabel_qp"))
+    expected = ["after"] * (settings.get("ipm_hold_after", 2) if holds else 12)
+    for h in holds:
+        expected += ["held"] * h + ["after"]
+    n = min(len(expected), len(paths))
+    assert n >= 12 and paths[:n] == expected[:n]
+    reference, _ = closed_loop(mpc(quad_setup, "clarabel_qp"), steps=30)
     assert np.max(np.abs(x - reference)) < 1e-3
+
+
+def test_the_hybrids_recorded_settings_given_back_are_the_same_settings(quad_setup):
+    """``settings`` records the budget as OSQP's ``max_iter`` beside ``osqp_max_iter``: given
+    back (a run's summary.json), they make the same backend."""
+    first = mpc(quad_setup, "osqp_ipm", solver_settings={"max_iter": 900}).backend.settings
+    assert first["max_iter"] == first["admm_budget"] == 10 and first["osqp_max_iter"] == 900
+    again = mpc(quad_setup, "osqp_ipm", solver_settings=dict(first)).backend.settings
+    assert again == first
+
+
+def test_set_up_again_the_hybrid_forgets_its_deadline(quad_setup):
+    """As OSQP's own limit after a new workspace: a deadline set before ``setup`` does not
+    cut the solves after it."""
+    import time
+
+    hybrid = mpc(quad_setup, "osqp_ipm")
+    hybrid.solve(X0, THETA)
+    hybrid.backend.set_time_limit(1e-4)
+    time.sleep(2e-3)
+    hybrid.backend.setup(hybrid.problem)
+    assert hybrid.backend.solve().status is SolveStatus.SOLVED
 
 
 def test_a_held_interior_point_that_fails_hands_the_qp_to_osqp_alone(quad_setup, monkeypatch):
@@ -287,7 +316,8 @@ def test_osqp_after_held_solves_solves_the_current_qp(quad_setup, monkeypatch):
     from ltv_mpc.solvers.osqp_ import OsqpBackend
 
     tight = {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 20000}
-    hybrid = mpc(quad_setup, "osqp_ipm", solver_settings={**tight, "admm_budget": 20000})
+    hybrid = mpc(quad_setup, "osqp_ipm", solver_settings={**tight, "admm_budget": 20000,
+                                                          "ipm_hold": 2, "ipm_hold_max": 2})
     paths = _record_paths(hybrid.backend)
     real = OsqpBackend.solve
     calls = {"n": 0}
@@ -324,7 +354,12 @@ def test_hybrid_goes_on_with_admm_when_the_interior_point_fails(quad_setup):
     ({"admm_budget": 0}, "admm_budget"), ({"ipm": {"eps": -1}}, "eps"),
     ({"ipm": {"tolerance": 1}}, "solver_settings['ipm'] key"), ({"ipm": 3}, "ipm"),
     ({"admm_budget": True}, "admm_budget"), ({"ipm": {"max_iter": True}}, "['ipm']['max_iter']"),
-    ({"ipm": {"eps": float("inf")}}, "['ipm']['eps']"), ({"ipm": {"eps": True}}, "eps")])
+    ({"ipm": {"eps": float("inf")}}, "['ipm']['eps']"), ({"ipm": {"eps": True}}, "eps"),
+    ({"ipm_hold": 8, "ipm_hold_max": 4}, "['ipm_hold_max']: got 4, expected an integer >= "
+                                         "ipm_hold (8)"),
+    ({"ipm_hold_after": 0}, "ipm_hold_after"), ({"ipm_hold": -1}, "ipm_hold"),
+    ({"ipm": {"warm_mu": 0}}, "warm_mu"), ({"ipm": {"warm_start": "yes"}}, "warm_start"),
+    ({"osqp_max_iter": 0}, "['osqp_max_iter']")])
 def test_bad_settings_are_one_line_errors(quad_setup, settings, field):
     with pytest.raises(ConfigError) as err:
         mpc(quad_setup, "osqp_ipm", solver_settings=settings)
@@ -468,5 +503,5 @@ def test_the_run_records_the_hybrids_settings_as_json_objects(tmp_path):
     assert agent["ipm"] == {"eps": 1e-6, "max_iter": 80, "delta": 1e-9, "initial_slack": 1.0,
                             "initial_dual": 10.0, "warm_start": True, "warm_slack_floor": 0.03,
                             "warm_dual_floor": 1e-5, "warm_mu": 1.0}
-    assert agent["ipm_hold"] == 2 and agent["ipm_hold_after"] == 2 and agent["ipm_hold_max"] == 32
+    assert agent["ipm_hold"] == 4 and agent["ipm_hold_after"] == 2 and agent["ipm_hold_max"] == 4
     assert agent["admm_budget"] == 5 and agent["osqp_max_iter"] == 5  # the budget in effect
