@@ -56,10 +56,9 @@ IPM_DEFAULTS: dict[str, Any] = {"eps": 1e-6, "max_iter": 80, "delta": 1e-9,
 
 #: The hybrid's own settings: OSQP's iteration budget before the interior point takes over;
 #: after ``ipm_hold_after`` handovers in a row, the solves that go straight to the interior
-#: point (``ipm_hold``; 0: never), doubled after each probe OSQP fails, up to ``ipm_hold_max``
-#: (by default equal: no doubling).
-HYBRID_DEFAULTS: dict[str, Any] = {"admm_budget": 10, "ipm_hold": 4, "ipm_hold_after": 2,
-                                   "ipm_hold_max": 4}
+#: point (``ipm_hold``; 0: never), doubled after each probe OSQP fails, up to ``ipm_hold_max``.
+HYBRID_DEFAULTS: dict[str, Any] = {"admm_budget": 10, "ipm_hold": 3, "ipm_hold_after": 2,
+                                   "ipm_hold_max": 12}
 
 _STATUS = {kern.SOLVED: (SolveStatus.SOLVED, "solved"),
            kern.MAX_ITER: (SolveStatus.MAX_ITERATIONS, "maximum iterations reached"),

@@ -238,7 +238,8 @@ def _record_paths(backend):
 
 
 @pytest.mark.parametrize(("settings", "holds"), [
-    ({}, [4, 4, 4, 4]),  # the default: hold 4, probe, hold 4 again
+    ({}, [3, 6, 12, 12]),  # the default: hold 3, probe, hold twice as long, up to 12
+    ({"ipm_hold": 4, "ipm_hold_max": 4}, [4, 4, 4, 4]),  # no doubling
     ({"ipm_hold": 2, "ipm_hold_max": 32}, [2, 4, 8, 16]),  # twice as long after each probe
     ({"ipm_hold": 1, "ipm_hold_after": 3, "ipm_hold_max": 2}, [1, 2, 2, 2]),
     ({"ipm_hold": 0}, [])])  # no hold
@@ -254,7 +255,7 @@ def test_hybrid_holds_the_interior_point_after_handovers_in_a_row(quad_setup, se
     expected = ["after"] * (settings.get("ipm_hold_after", 2) if holds else 12)
     for h in holds:
         expected += ["held"] * h + ["after"]
-    n = min(len(expected), len(paths))
+    n = min(len(expected), len(paths), 24)  # later, OSQP solves the settled loop in 1
     assert n >= 12 and paths[:n] == expected[:n]
     reference, _ = closed_loop(mpc(quad_setup, "clarabel_qp"), steps=30)
     assert np.max(np.abs(x - reference)) < 1e-3
@@ -503,5 +504,5 @@ def test_the_run_records_the_hybrids_settings_as_json_objects(tmp_path):
     assert agent["ipm"] == {"eps": 1e-6, "max_iter": 80, "delta": 1e-9, "initial_slack": 1.0,
                             "initial_dual": 10.0, "warm_start": True, "warm_slack_floor": 0.03,
                             "warm_dual_floor": 1e-5, "warm_mu": 1.0}
-    assert agent["ipm_hold"] == 4 and agent["ipm_hold_after"] == 2 and agent["ipm_hold_max"] == 4
+    assert agent["ipm_hold"] == 3 and agent["ipm_hold_after"] == 2 and agent["ipm_hold_max"] == 12
     assert agent["admm_budget"] == 5 and agent["osqp_max_iter"] == 5  # the budget in effect
