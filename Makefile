@@ -80,12 +80,14 @@ TAIL_CANDIDATES = '{"name":"osqp (the previous default)","solver":"osqp"}' \
 	'{"name":"ipm, cold start","solver":"ipm","settings":{"warm_start":false}}' \
 	'{"name":"osqp_ipm, no hold","solver":"osqp_ipm","settings":{"ipm_hold":0}}' \
 	'{"name":"osqp_ipm, hold 2 doubling to 32","solver":"osqp_ipm","settings":{"ipm_hold":2,"ipm_hold_max":32}}' \
+	'{"name":"osqp_ipm, hold 4 without doubling","solver":"osqp_ipm","settings":{"ipm_hold":4,"ipm_hold_max":4}}' \
 	'{"name":"osqp_ipm, no hold, cold interior point","solver":"osqp_ipm","settings":{"ipm_hold":0,"ipm":{"warm_start":false}}}' \
 	'{"name":"osqp_ipm, inner polytope","solver":"osqp_ipm","terminal":"polytope"}' \
 	'{"name":"osqp, eps_rel=1e-2","solver":"osqp","settings":{"eps_rel":1e-2}}'
 TAIL_BOAT_CANDIDATES = '{"name":"osqp (the previous default)","solver":"osqp"}' \
 	'{"name":"osqp_ipm (default)","solver":"osqp_ipm"}' '{"name":"ipm","solver":"ipm"}' \
-	'{"name":"osqp_ipm, hold 2 doubling to 32","solver":"osqp_ipm","settings":{"ipm_hold":2,"ipm_hold_max":32}}'
+	'{"name":"osqp_ipm, hold 2 doubling to 32","solver":"osqp_ipm","settings":{"ipm_hold":2,"ipm_hold_max":32}}' \
+	'{"name":"osqp_ipm, hold 4 without doubling","solver":"osqp_ipm","settings":{"ipm_hold":4,"ipm_hold_max":4}}'
 tail-record: $(STAMP)
 	OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 $(BIN)/python -m sim.bench.tail --rounds 5 --json docs/results/tail.json $(TAIL_CANDIDATES)
 	OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 $(BIN)/python -m sim.bench.tail --agent boat --rounds 5 --json docs/results/tail-boat.json $(TAIL_BOAT_CANDIDATES)
