@@ -204,6 +204,19 @@ def _soc_hessian(w: Any, rho: float, Lt: Any, tmp: Any, H: Any) -> None:
 
 
 @njit(cache=True)
+def _side_step(d_t: float, rc: float, t: float, z: float,
+               alpha: float) -> tuple[float, float, float]:
+    """One side of a row: the slack's step ``d_t``, the multiplier's ``(rc - z d_t) / t``, and
+    ``alpha`` shortened so that ``t + alpha d_t`` and ``z + alpha d_z`` stay non-negative."""
+    d_z = (rc - z * d_t) / t
+    if d_t < 0.0:
+        alpha = min(alpha, -t / d_t)
+    if d_z < 0.0:
+        alpha = min(alpha, -z / d_z)
+    return d_t, d_z, alpha
+
+
+@njit(cache=True)
 def _warm_pair(t: float, z: float, t_floor: float, z_floor: float,
                mu_floor: float) -> tuple[float, float]:
     """A warm start's slack and multiplier: at least ``t_floor`` and ``z_floor``, and with
@@ -468,21 +481,11 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
             alpha = 1.0
             for r in range(m):
                 if hu[r]:
-                    d_t = rpu[r] - adx[r]
-                    d_z = (rcu[r] - zu[r] * d_t) / tu[r]
-                    dtu[r], dzu[r] = d_t, d_z
-                    if d_t < 0.0:
-                        alpha = min(alpha, -tu[r] / d_t)
-                    if d_z < 0.0:
-                        alpha = min(alpha, -zu[r] / d_z)
+                    dtu[r], dzu[r], alpha = _side_step(rpu[r] - adx[r], rcu[r], tu[r], zu[r],
+                                                       alpha)
                 if hl[r]:
-                    d_t = rpl[r] + adx[r]
-                    d_z = (rcl[r] - zl[r] * d_t) / tl[r]
-                    dtl[r], dzl[r] = d_t, d_z
-                    if d_t < 0.0:
-                        alpha = min(alpha, -tl[r] / d_t)
-                    if d_z < 0.0:
-                        alpha = min(alpha, -zl[r] / d_z)
+                    dtl[r], dzl[r], alpha = _side_step(rpl[r] + adx[r], rcl[r], tl[r], zl[r],
+                                                       alpha)
             if soc_on:
                 gdx = 0.0
                 for a in range(k_soc):
