@@ -26,8 +26,10 @@ lint: $(STAMP)
 layers: $(STAMP)
 	$(BIN)/lint-imports
 
-# API reference from the numpydoc docstrings; any pdoc warning is an error.
+# API reference from the numpydoc docstrings; any pdoc warning is an error. Matplotlib's font
+# cache is built first: on a fresh machine it runs fc-list, which pdoc refuses during import.
 docs: $(STAMP)
+	$(BIN)/python -c "import matplotlib.font_manager"
 	$(BIN)/python -W error -m pdoc -d numpy -o build/api ltv_mpc terminal_sets sim
 
 typecheck: lint
