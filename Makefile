@@ -55,7 +55,9 @@ docs-results: $(STAMP)
 	$(BIN)/python tools/docs_results.py run
 	$(BIN)/python -m sim.bench.report docs/results/bench.json docs/benchmark.md
 
+# The record carries the TinyMPC anchor: tinympc goes in without its dependencies (pyproject.toml).
 bench-record: $(STAMP)
+	$(BIN)/python -m pip install --quiet --no-deps tinympc
 	$(BIN)/ltv-mpc bench --json docs/results/bench.json --out runs/bench
 	$(BIN)/python -m sim.bench.report docs/results/bench.json docs/benchmark.md
 

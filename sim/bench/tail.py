@@ -248,6 +248,25 @@ def _table(records: Sequence[Mapping[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def _ratios(records: Sequence[Mapping[str, Any]]) -> str:
+    """Each candidate's median, p99 and max step over the first candidate's, measured beside it
+    (pooled over the rounds, and of the per-step minima where both have them)."""
+    first = records[0]
+
+    def over(a: Mapping[str, Any] | None, b: Mapping[str, Any] | None) -> str:
+        if a is None or b is None:
+            return "-"
+        return " / ".join(f"{a[q] / b[q]:.2f}" for q in ("median", "p99", "max"))
+
+    lines = [f"Over the first candidate's (`{first['name']}`), the same rounds:", "",
+             "| candidate | median / p99 / max | per-step minima: median / p99 / max |",
+             "|---|---|---|"]
+    for r in records[1:]:
+        lines.append(f"| {r['name']} | {over(r['step_ms'], first['step_ms'])} | "
+                     f"{over(r['step_ms_min_of_rounds'], first['step_ms_min_of_rounds'])} |")
+    return "\n".join(lines)
+
+
 #: The markers of the record's block in docs/tuning.md.
 BEGIN, END = "<!-- tail:begin -->", "<!-- tail:end -->"
 
@@ -260,7 +279,8 @@ def render(record: Mapping[str, Any], source: str = "docs/results/tail.json") ->
     return (f"`{record['command']}` ({record['scenario']}, agent {record['agent']}, "
             f"{record['records'][0]['rounds']} rounds interleaved, BLAS and OpenMP pinned to one "
             f"thread{load_text}; saved in `{source}`):\n\n"
-            + _table(record["records"]) + "\n")
+            + _table(record["records"]) + "\n"
+            + ("" if len(record["records"]) < 2 else "\n" + _ratios(record["records"]) + "\n"))
 
 
 def _fail(message: str) -> int:

@@ -277,3 +277,27 @@ def test_the_tail_tool_renders_into_the_named_block_only(tmp_path):
     text = page.read_text()
     assert "quad" in text and "old" not in text and "| osqp | 0.200 / 0.50 / 0.60 |" in text
     assert main(["--render", str(saved), str(page), "--block", "a b"]) == 2
+
+
+def test_the_tail_record_renders_each_candidate_over_the_first():
+    """The ratios under the table are each candidate's median / p99 / max over the first
+    candidate's, pooled and of the per-step minima; a missing minimum shows as a dash."""
+    from sim.bench.tail import render
+
+    def rec(name, median, p99, mx, fastest):
+        return {"name": name, "rounds": 2,
+                "step_ms": {"median": median, "p99": p99, "max": mx, "round_max": [mx, mx]},
+                "step_ms_min_of_rounds": fastest, "iterations": {"sum": 1, "max": 1},
+                "tail": {"steps_above": 0, "of_steps": 3}, "landed": [True, True],
+                "theta_updates": 0, "rendezvous_time": 1.0, "touchdown_time": 1.1,
+                "landing_offset_xy": 0.0, "fallback_steps": 0}
+
+    record = {"command": "tail", "scenario": "wind", "agent": "quadcopter", "records": [
+        rec("base", 1.0, 8.0, 10.0, {"median": 0.5, "p99": 4.0, "max": 5.0}),
+        rec("new", 0.9, 2.0, 4.0, {"median": 0.6, "p99": 1.0, "max": 2.0}),
+        rec("other", 2.0, 8.0, 5.0, None)]}
+    text = render(record)
+    assert "Over the first candidate's (`base`)" in text
+    assert "| new | 0.90 / 0.25 / 0.40 | 1.20 / 0.25 / 0.40 |" in text
+    assert "| other | 2.00 / 1.00 / 0.50 | - |" in text
+    assert "Over the first" not in render({**record, "records": record["records"][:1]})
