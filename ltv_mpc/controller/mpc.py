@@ -240,10 +240,13 @@ class MPC:
         self._extra_boxed: frozenset[int] = frozenset()  # see _state_box_override
         self._budget = BudgetedBackend()  # armed at the real-time steps with time_budget_ms
         self._solver_settings = solver_settings
-        self._soft: MPC | None = None  # the soft QP's controller, set up on first need
+        self._soft: MPC | None = None  # the soft QP's controller (see _soft_controller)
         backend = make_backend(solver, solver_settings, model=model)
         self._margin = backend.bound_margin if self.options.bound_margin else _no_margin
         self._build(backend)
+        if self.options.state_bounds == "recover":
+            # set up now, not at the real-time step whose hard QP first fails
+            self._soft_controller()
 
     # -- construction --------------------------------------------------------------------------
     def _terminal_ingredients(self, ingredients: TerminalIngredients | None,
@@ -489,8 +492,9 @@ class MPC:
         return plan
 
     def _soft_controller(self) -> MPC:
-        """The controller of the soft QP (same model, weights, backend and settings), set up on
-        first need and kept."""
+        """The controller of the soft QP (same model, weights, backend and settings), set up
+        once and kept: with ``state_bounds="recover"`` at construction, so that the step whose
+        hard QP fails does not pay for it."""
         if self._soft is None:
             self._soft = MPC(self.model, horizon=self.horizon, dt=self.dt, Q=self.Q, R=self.R,
                              solver=self.solver, terminal=self.terminal,

@@ -334,3 +334,26 @@ def test_in_deviations_the_cone_slack_stays_measured_from_zero():
     _closed_loop(mpc, x0, theta, 2)
     assert mpc.problem.shifted and mpc.problem.origin[mpc.layout.s_col] == 0.0
     assert np.any(mpc.problem.origin[mpc.layout.x_cols[-1]] != 0.0)  # the states are shifted
+
+
+def test_the_soft_qp_is_set_up_with_the_controller_not_at_the_step_that_needs_it(monkeypatch):
+    """Under ``state_bounds="recover"`` the soft QP's controller exists from construction: the
+    real-time step whose measured state breaks a bound builds no controller (a build costs
+    several milliseconds of that step)."""
+    mpc = _controller("quad")
+    x0 = np.zeros(9)
+    x0[2], x0[5] = 10.0, -3.0
+    assert not mpc.solve(x0, [0.0, 0.0, 0.0]).soft  # the cold start, inside |vz| <= 4
+    built = []
+    original = MPC.__init__
+
+    def counting(self, *args, **kwargs):
+        built.append(kwargs.get("options"))
+        original(self, *args, **kwargs)
+
+    monkeypatch.setattr(MPC, "__init__", counting)
+    x0[5] = -5.0
+    plan = mpc.solve(x0, [0.0, 0.0, 0.0])
+    assert plan.soft and not plan.fallback and built == []
+    monkeypatch.undo()
+    assert _controller("quad", state_bounds="hard")._soft is None
