@@ -81,7 +81,7 @@ class MPCOptions:
         ``"recover"`` (default): each step solves the hard QP (the state bounds as
         constraints, no extra variables); when it fails, or when the measured state already
         breaks a state bound (after a gust), the step solves the *soft* QP instead, whose state
-        bounds carry exact-penalty slacks, in a second workspace set up on first need and kept.
+        bounds carry exact-penalty slacks, in a second workspace set up with the controller.
         ``"hard"``: never the soft QP (a failed QP is a fallback). ``"soft"``: always the soft
         QP (the second workspace's own mode).
     state_slack_weight
