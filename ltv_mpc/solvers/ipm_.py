@@ -48,8 +48,10 @@ from ltv_mpc.solvers.osqp_ import DEFAULT_SETTINGS, OSQP_INFTY, OsqpBackend
 #: or, with ``warm_start`` and a warm start given (the previous solution, shifted), the slacks
 #: at the primal start and the multipliers given, each at least ``warm_slack_floor`` and
 #: ``warm_dual_floor``, the smaller of each pair raised until their product is at least
-#: ``warm_mu``.
+#: ``warm_mu``. It stops as primal infeasible when the multipliers have become a certificate
+#: of it to ``eps_infeasible`` (OSQP's test and default ``eps_prim_inf``; 0: never).
 IPM_DEFAULTS: dict[str, Any] = {"eps": 1e-6, "max_iter": 80, "delta": 1e-9,
+                                "eps_infeasible": 1e-4,
                                 "initial_slack": 1.0, "initial_dual": 10.0,
                                 "warm_start": True, "warm_slack_floor": 0.03,
                                 "warm_dual_floor": 1e-5, "warm_mu": 1.0}
@@ -63,7 +65,8 @@ HYBRID_DEFAULTS: dict[str, Any] = {"admm_budget": 10, "ipm_hold": 3, "ipm_hold_a
 _STATUS = {kern.SOLVED: (SolveStatus.SOLVED, "solved"),
            kern.MAX_ITER: (SolveStatus.MAX_ITERATIONS, "maximum iterations reached"),
            kern.NUMERICAL: (SolveStatus.NUMERICAL_ERROR, "non-finite iterate"),
-           kern.BAD_DATA: (SolveStatus.FAILED, "bad data: some l > u or NaN bound")}
+           kern.BAD_DATA: (SolveStatus.FAILED, "bad data: some l > u or NaN bound"),
+           kern.INFEASIBLE: (SolveStatus.PRIMAL_INFEASIBLE, "primal infeasible")}
 
 
 def minimum_degree(N: int, I: np.ndarray, J: np.ndarray) -> np.ndarray:
@@ -301,6 +304,10 @@ def _settings(given: Mapping[str, Any], defaults: Mapping[str, Any],
         v = out[key]
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v < math.inf:
             raise bad_value(f"{field}[{key!r}]", v, "a positive finite number")
+    if "eps_infeasible" in out:
+        v = out["eps_infeasible"]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < math.inf:
+            raise bad_value(f"{field}['eps_infeasible']", v, "a finite number >= 0")
     if "warm_start" in out and not isinstance(out["warm_start"], bool):
         raise bad_value(f"{field}['warm_start']", out["warm_start"], "true or false")
     for key in ("max_iter", "admm_budget", "ipm_hold_after"):
@@ -402,7 +409,8 @@ class InteriorPoint:
             lay.P.data, lay.A.data, q, l, u, self._x, self._y, max_iter, float(s["eps"]),
             float(s["delta"]), float(s["initial_slack"]), float(s["initial_dual"]),
             exact, self._c, alpha, warm, self._y_warm, float(s["warm_slack_floor"]),
-            float(s["warm_dual_floor"]), float(s["warm_mu"]), self._lc)
+            float(s["warm_dual_floor"]), float(s["warm_mu"]), self._lc,
+            float(s["eps_infeasible"]))
         return int(status), int(iterations)
 
 
@@ -606,9 +614,11 @@ class HybridBackend(OsqpBackend):
         iteration limit, or only "solved inaccurate", or with an inaccurate infeasibility
         verdict), warm from OSQP's iterate; and should the interior point fail too, OSQP on
         from its own iterate up to ``osqp_max_iter`` (or, after an infeasibility verdict, that
-        verdict). For ``ipm_hold`` solves after the interior point took over, it goes straight
-        to the interior point, warm from the warm start given; should that fail, OSQP solves
-        the QP (within its budget, then on up to ``osqp_max_iter``) and the hold ends."""
+        verdict). An infeasibility certificate of the interior point's is the result (primal
+        infeasible; the hold ends). For ``ipm_hold`` solves after the interior point took over,
+        it goes straight to the interior point, warm from the warm start given; should that
+        fail, OSQP solves the QP (within its budget, then on up to ``osqp_max_iter``) and the
+        hold ends."""
         start = time.perf_counter()
         holding = self._hold_left > 0
         held = holding and self._warm_given and self._problem is not None and (
@@ -620,6 +630,8 @@ class HybridBackend(OsqpBackend):
             self._warm_given = False
             got = self._interior(None, self._x_warm, self._y_warm, start, "held")
             if got is not None:
+                if got.status is not SolveStatus.SOLVED:
+                    self._end_hold()  # infeasible: OSQP tries the next QP first
                 return got
             self._end_hold()
         probe = self._hold > 0  # OSQP's first try since the hold's last held solve
@@ -644,7 +656,10 @@ class HybridBackend(OsqpBackend):
         got = self._interior(first, x0, first.y, start,
                              f"after {first.iterations} ADMM iterations")
         if got is not None:
-            self._handed_over(probe)
+            if got.status is SolveStatus.SOLVED:
+                self._handed_over(probe)
+            else:
+                self._end_hold()
             return got
         self._end_hold()
         if first.status in (SolveStatus.PRIMAL_INFEASIBLE, SolveStatus.DUAL_INFEASIBLE):
@@ -668,8 +683,9 @@ class HybridBackend(OsqpBackend):
 
     def _interior(self, first: SolveResult | None, x0: FloatArray | None,
                   y0: FloatArray | None, start: float, how: str) -> SolveResult | None:
-        """The interior point from ``(x0, y0)`` (deviations when shifted): its result, or
-        ``None`` when it failed (its iterations, raw status and time then in ``_failed``)."""
+        """The interior point from ``(x0, y0)`` (deviations when shifted): its result (solved,
+        or primal infeasible with its certificate), or ``None`` when it failed (its iterations,
+        raw status and time then in ``_failed``)."""
         assert self._problem is not None
         t_ipm = time.perf_counter()
         code, iterations, x, y = self._ipm.solve(self._problem, self._q_sent, self._l,
@@ -680,11 +696,13 @@ class HybridBackend(OsqpBackend):
         status, raw = _STATUS[code]
         if self._shifted:
             x += self._origin
-        if not checked(status, x).usable:
+        verdict = status is SolveStatus.PRIMAL_INFEASIBLE  # its multipliers a certificate
+        if not verdict and not checked(status, x).usable:
             self._failed = (iterations, raw, ipm_ms)
             return None
         admm = 0 if first is None else max(first.iterations, 0)
-        return SolveResult(status=SolveStatus.SOLVED, x=x, y=y, iterations=admm + iterations,
+        return SolveResult(status=status if verdict else SolveStatus.SOLVED, x=x, y=y,
+                           iterations=admm + iterations,
                            solve_ms=1e3 * (time.perf_counter() - start),
                            raw_status=f"interior point {how}: {raw}",
                            solver_ms=(0.0 if first is None else first.solver_ms) + ipm_ms)

@@ -26,7 +26,7 @@ from numba import njit
 BIG = 1e20
 
 #: ``ipm_solve`` status codes.
-SOLVED, MAX_ITER, NUMERICAL, BAD_DATA = 1, 0, 2, 3
+SOLVED, MAX_ITER, NUMERICAL, BAD_DATA, INFEASIBLE = 1, 0, 2, 3, 4
 
 #: Dynamic regularization of the LDL^T: a pivot below ``PIVOT_EPS`` (or of the wrong sign) is
 #: replaced by ``PIVOT_DELTA`` with its block's sign (Clarabel's defaults).
@@ -241,7 +241,7 @@ def _warm_pair(t: float, z: float, t_floor: float, z_floor: float,
 def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: Any,
               max_iter: int, eps: float, delta: float, t0: float, z0: float,
               soc_on: bool, soc_c: Any, soc_alpha: float, warm: bool, y_warm: Any,
-              t_floor: float, z_floor: float, mu_floor: float, soc_lc: Any,
+              t_floor: float, z_floor: float, mu_floor: float, soc_lc: Any, eps_inf: float,
               n: int, ne: int, P_indptr: Any, P_indices: Any, A_indptr: Any, A_indices: Any,
               is_eq: Any, eq_index: Any, Kp: Any, Ki: Any, Kx: Any, Kx0: Any, pair_val: Any,
               Lp: Any, Li: Any, Lx: Any,
@@ -265,8 +265,13 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
     terminal constraint's final multiplier. ``Vm`` (16, m), ``Vn`` (2, n), ``Ve`` (3, ne),
     ``b`` (n + ne), ``Kx0`` (like ``Kx``) and ``pair_val`` (like ``pair_pos``) are scratch.
     Returns ``(status, iterations)``, ``status`` one of :data:`SOLVED`, :data:`MAX_ITER`,
-    :data:`NUMERICAL`, :data:`BAD_DATA`. The multiplier of the terminal constraint (below) is
-    in ``soc_lc[0]`` after the solve.
+    :data:`NUMERICAL`, :data:`BAD_DATA`, :data:`INFEASIBLE`. With ``eps_inf > 0`` the
+    iteration stops as primal infeasible when the rows' multipliers ``y`` have become a
+    certificate of it, OSQP's test on ``y`` itself: ``||A^T y||_inf <= eps_inf ||y||_inf`` and
+    ``u^T max(y, 0) + l^T min(y, 0) < -eps_inf ||y||_inf`` (the linear rows alone: a
+    certificate of theirs proves the whole QP infeasible). On an infeasible QP the multipliers
+    grow along that direction; on a feasible one no such ``y`` exists. The multiplier of the
+    terminal constraint (below) is in ``soc_lc[0]`` after the solve.
 
     With ``soc_on`` one convex constraint more, the terminal ellipsoid taken exactly:
     ``g(x) = sqrt(||w||^2 + SOC_EPS^2) - soc_alpha - x[soc_s] <= 0`` with
@@ -364,11 +369,13 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
                     rd[j] += P_data[p] * x[i]
         for r in range(m):
             v[r] = y[eq_index[r]] if is_eq[r] else zu[r] - zl[r]
+        aty_norm = 0.0  # ||A^T y||_inf, for the infeasibility test
         for j in range(n):
             s = 0.0
             for p in range(A_indptr[j], A_indptr[j + 1]):
                 s += A_data[p] * v[A_indices[p]]
             rd[j] += s
+            aty_norm = max(aty_norm, abs(s))
         if soc_on:
             g = _soc_value(x, soc_cols, soc_s, soc_Lt, soc_c, soc_alpha, sw)
             rho = _soc_gradient(sw, soc_Lt, sgw)
@@ -408,6 +415,20 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
                 and mu <= eps):
             status = SOLVED
             break
+        if eps_inf > 0.0 and it > 0:
+            y_norm = 0.0
+            support = 0.0  # u^T max(y, 0) + l^T min(y, 0), over the rows with that bound
+            for r in range(m):
+                vr = v[r]
+                y_norm = max(y_norm, abs(vr))
+                if vr > 0.0 and (is_eq[r] or hu[r]):
+                    support += u[r] * vr
+                elif vr < 0.0 and (is_eq[r] or hl[r]):
+                    support += l[r] * vr
+            if y_norm > 0.0 and aty_norm <= eps_inf * y_norm \
+                    and support < -eps_inf * y_norm:
+                status = INFEASIBLE
+                break
         if it >= max_iter:
             break
         it += 1

@@ -41,7 +41,8 @@ def random_qp(rng, n=30, m_eq=8, m_in=40):
     return P, q, A, lo, hi, eq
 
 
-def solve_structure(P, q, A, lo, hi, eq, eps=1e-8, max_iter=60, start=None, s=None):
+def solve_structure(P, q, A, lo, hi, eq, eps=1e-8, max_iter=60, start=None, s=None,
+                    eps_inf=IPM_DEFAULTS["eps_infeasible"]):
     """The kernel's solve; ``start=(x0, y0)``: warm from there (the default warm settings)."""
     s = KktStructure(P, A, eq) if s is None else s
     x, y = np.zeros(P.shape[0]), np.zeros(A.shape[0])
@@ -52,7 +53,7 @@ def solve_structure(P, q, A, lo, hi, eq, eps=1e-8, max_iter=60, start=None, s=No
                             y, max_iter, eps, 1e-9, 1.0, 10.0, False, np.zeros(0), 0.0,
                             start is not None, y_warm, IPM_DEFAULTS["warm_slack_floor"],
                             IPM_DEFAULTS["warm_dual_floor"], IPM_DEFAULTS["warm_mu"],
-                            np.zeros(1))
+                            np.zeros(1), eps_inf)
     return status, it, x, y
 
 
@@ -148,13 +149,51 @@ def test_infeasible_and_bad_data_are_statuses():
     lo3 = np.concatenate([lo2, [1e3, 1e3]])  # a x >= 1e3 and -a x >= 1e3: infeasible
     hi3 = np.concatenate([hi2, [np.inf, np.inf]])
     eq3 = np.concatenate([eq, [False, False]])
-    status, it, _, _ = solve_structure(P, q, A2, lo3, hi3, eq3, max_iter=40)
-    assert status != kern.SOLVED and it <= 40
+    status, it, _, y = solve_structure(P, q, A2, lo3, hi3, eq3, max_iter=40)
+    assert status == kern.INFEASIBLE and it < 40
+    # the multipliers are the certificate: A^T y ~ 0 and the bounds' support negative
+    ymax = np.max(np.abs(y))
+    assert np.max(np.abs(A2.T @ y)) <= 1e-4 * ymax
+    assert lo3 @ np.minimum(y, 0.0) + np.where(np.isfinite(hi3), hi3, 0.0) @ np.maximum(y, 0.0) \
+        < -1e-4 * ymax
+    # without the test the iteration runs to its limit
+    assert solve_structure(P, q, A2, lo3, hi3, eq3, max_iter=40, eps_inf=0.0)[0] != kern.SOLVED
     lo4 = lo.copy()
     lo4[-1] = hi[-1] + 1.0 if np.isfinite(hi[-1]) else 1.0
     hi4 = hi.copy()
     hi4[-1] = lo4[-1] - 2.0
     assert solve_structure(P, q, A, lo4, hi4, eq)[0] == kern.BAD_DATA
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_infeasibility_test_never_stops_a_feasible_qp(seed):
+    """The random QPs are feasible by construction, their optima on the bounds with multipliers
+    up to ||q||: the test with a loose ``eps_inf`` still lets every one of them be solved."""
+    rng = np.random.default_rng(seed)
+    P, q, A, lo, hi, eq = random_qp(rng)
+    status, _, x, _ = solve_structure(P, 1e3 * q, A, lo, hi, eq, eps_inf=1e-2)
+    assert status == kern.SOLVED
+    assert np.all(A @ x >= lo - 1e-6) and np.all(A @ x <= hi + 1e-6)
+
+
+def test_the_interior_point_reports_an_infeasible_mpc_qp_in_few_iterations(quad_setup):
+    """A quadcopter measured at vz = -5 (beyond |vz| <= 4; its inputs close 0.2 m/s per step)
+    with hard state bounds: the hard QP is infeasible. The interior point says so within a
+    fraction of its iteration limit, and the hybrid takes its verdict without going on with
+    ADMM (OSQP needs hundreds of iterations for its own)."""
+    inside, outside = np.zeros(9), np.zeros(9)
+    inside[2], inside[5] = 10.0, -3.0
+    outside[2], outside[5] = 10.0, -5.0
+    for solver in ("ipm", "osqp_ipm"):
+        controller = mpc(quad_setup, solver, options={"state_bounds": "hard"})
+        assert not controller.solve(inside, THETA).fallback  # the cold start
+        plan = controller.solve(outside, THETA)
+        assert plan.fallback and plan.status is SolveStatus.PRIMAL_INFEASIBLE
+        assert plan.iterations < IPM_DEFAULTS["max_iter"] / 2 + (10 if solver != "ipm" else 0)
+    osqp = mpc(quad_setup, "osqp", options={"state_bounds": "hard"})
+    osqp.solve(inside, THETA)
+    plan = osqp.solve(outside, THETA)
+    assert plan.status is SolveStatus.PRIMAL_INFEASIBLE and plan.iterations > 100
 
 
 def test_minimum_degree_orders_every_node_once_and_keeps_the_factor_sparse(quad_setup):
@@ -360,6 +399,8 @@ def test_hybrid_goes_on_with_admm_when_the_interior_point_fails(quad_setup):
                                          "ipm_hold (8)"),
     ({"ipm_hold_after": 0}, "ipm_hold_after"), ({"ipm_hold": -1}, "ipm_hold"),
     ({"ipm": {"warm_mu": 0}}, "warm_mu"), ({"ipm": {"warm_start": "yes"}}, "warm_start"),
+    ({"ipm": {"eps_infeasible": -1e-4}}, "['ipm']['eps_infeasible']: got -0.0001, expected a "
+                                         "finite number >= 0"),
     ({"osqp_max_iter": 0}, "['osqp_max_iter']")])
 def test_bad_settings_are_one_line_errors(quad_setup, settings, field):
     with pytest.raises(ConfigError) as err:
@@ -390,7 +431,8 @@ s = KktStructure(P, A, np.array([True, False]))
 x, y = np.zeros(2), np.zeros(2)
 status, _ = s.kernel()(P.data, A.data, np.zeros(2), np.array([1.0, -1e30]),
                        np.array([1.0, 0.2]), x, y, 50, 1e-9, 1e-9, 1.0, 10.0,
-                       False, np.zeros(0), 0.0, False, np.zeros(2), 0.03, 1e-5, 1.0, np.zeros(1))
+                       False, np.zeros(0), 0.0, False, np.zeros(2), 0.03, 1e-5, 1.0, np.zeros(1),
+                       1e-4)
 names = ("ipm_solve", "etree", "row_patterns")  # called from Python (the rest inside)
 stats = [getattr(kern, n).stats for n in names]
 print(json.dumps({"status": int(status), "x": x.tolist(),
@@ -501,7 +543,8 @@ def test_the_run_records_the_hybrids_settings_as_json_objects(tmp_path):
     run_scenario(builtin("nominal").replace(duration=0.3), solver="osqp_ipm", out_dir=tmp_path,
                  solver_settings={"max_iter": 5})
     agent = json.loads((tmp_path / "summary.json").read_text())["agents"][0]["solver_settings"]
-    assert agent["ipm"] == {"eps": 1e-6, "max_iter": 80, "delta": 1e-9, "initial_slack": 1.0,
+    assert agent["ipm"] == {"eps": 1e-6, "max_iter": 80, "delta": 1e-9, "eps_infeasible": 1e-4,
+                            "initial_slack": 1.0,
                             "initial_dual": 10.0, "warm_start": True, "warm_slack_floor": 0.03,
                             "warm_dual_floor": 1e-5, "warm_mu": 1.0}
     assert agent["ipm_hold"] == 3 and agent["ipm_hold_after"] == 2 and agent["ipm_hold_max"] == 12
