@@ -64,6 +64,7 @@ from ltv_mpc.solvers.base import SolveStatus
 from sim import results
 from sim.agent import Agent, AgentReport, Observation, build_controller
 from sim.channel import Channel, Message, PeriodicBaseline
+from sim.collector import StepCollector
 from sim.disturbances import AgentDisturbance, Gust, Term, Wind
 from sim.faults import inject_faults
 from sim.fleet import GroupDeck, GroupRun, group_initial_theta, group_theta_set
@@ -260,11 +261,14 @@ def run_scenario(scenario: Scenario, *, solver: str | None = None, terminal: str
         loop.heartbeat.beat(0)
         loop.writer = results.StepWriter(out / "steps.jsonl")
     bar = None
+    collector = StepCollector()  # the garbage collector between the steps, not inside them
     try:
         if on_phase is not None:
-            on_phase(f"running {loop.n_steps} steps of {s.dt:g} s")
+            on_phase(f"running up to {loop.n_steps} steps of {s.dt:g} s (fewer if the "
+                     "landings end the run)")
         bar = _progress_bar(loop.n_steps, s.name) if progress else None
-        loop.run(on_step, bar)
+        with collector:
+            loop.run(on_step, bar, collector)
     except BaseException as exc:
         loop.close(bar)
         reason = _reason(exc)
@@ -277,6 +281,7 @@ def run_scenario(scenario: Scenario, *, solver: str | None = None, terminal: str
     loop.close(bar)
     summary, arrays = loop.finish(incomplete_reason=None if loop.n_steps else (
         f"no steps: duration {s.duration:g} s is shorter than dt = {s.dt:g} s"))
+    summary["gc_between_steps"] = collector.summary()
     if out is not None:
         _save(out, arrays, summary)
     return RunResult(scenario=s, summary=summary, arrays=arrays,
@@ -361,12 +366,16 @@ class _Loop:
         """Whether some group still negotiates."""
         return any(g.negotiating for g in self.groups)
 
-    def run(self, on_step: Callable[[StepInfo], None] | None, bar: Any) -> None:
-        """Steps 0, 1, ... until every lander has touched down or the end of the scenario."""
+    def run(self, on_step: Callable[[StepInfo], None] | None, bar: Any,
+            collector: StepCollector | None = None) -> None:
+        """Steps 0, 1, ... until every lander has touched down or the end of the scenario;
+        ``collector`` collects garbage between two steps."""
         s = self.s
         for k in range(self.n_steps):
             self.k, self.stepped = k, False
             self.step(k, round(k * s.dt, 9), on_step)
+            if collector is not None:
+                collector.between_steps()
             if bar is not None:
                 bar.update(1)
             if self.heartbeat is not None:

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, NoReturn
 
@@ -140,6 +142,31 @@ class _Parser(argparse.ArgumentParser):
         raise _UsageError(message)
 
 
+def _number(low: float, high: float, expected: str) -> Callable[[str], float]:
+    """An argparse type: a finite number in ``[low, high)``."""
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"got {text!r}, expected {expected}") from None
+        if not (math.isfinite(value) and low <= value < high):
+            raise argparse.ArgumentTypeError(f"got {text}, expected {expected}")
+        return value
+
+    return parse
+
+
+def _points(text: str) -> int:
+    """An argparse type: the number of initial states, an integer >= 2."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 2 or str(value) != text.strip():
+        raise argparse.ArgumentTypeError(f"got {text!r}, expected an integer >= 2")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     """Parser of ``ltv-mpc terminal``."""
     parser = _Parser(prog=PROG, description="Terminal ingredients (K, P, kappa, r1, alpha_bar) "
@@ -147,10 +174,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--agent", choices=PAPER_KINDS,
                         help="only this agent (default: both)")
     group = parser.add_mutually_exclusive_group()
-    group.add_argument("--kappa", type=float, help="decay rate, 1/s, in [0, kappa bound)")
-    group.add_argument("--kappa-fraction", type=float, default=0.9,
-                       help="fraction of the kappa bound, in [0, 1) (default 0.9)")
-    parser.add_argument("--points", type=int, default=2000,
+    group.add_argument("--kappa",
+                       type=_number(0.0, math.inf, "a value in [0, kappa bound) (1/s)"),
+                       help="decay rate, 1/s, in [0, kappa bound)")
+    group.add_argument("--kappa-fraction", type=_number(0.0, 1.0, "a value in [0, 1)"),
+                       default=0.9, help="fraction of the kappa bound, in [0, 1) (default 0.9)")
+    parser.add_argument("--points", type=_points, default=2000,
                         help="initial states of the simulation check (default 2000)")
     parser.add_argument("--quiet", "-q", action="store_true",
                         help="no progress lines on standard error")
@@ -185,13 +214,13 @@ def terminal_command(argv: list[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
     except _UsageError as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        print(f"ltv-mpc: error: {exc}", file=sys.stderr)
         return 2
     except SystemExit as exc:  # --help
         return exc.code if isinstance(exc.code, int) else 0
     problem = None if args.json is None else _json_target_error(args.json)
     if problem is not None:
-        print(f"{PROG}: error: {problem}", file=sys.stderr)
+        print(f"ltv-mpc: error: {problem}", file=sys.stderr)
         return 2
     kinds = [args.agent] if args.agent else list(PAPER_KINDS)
     reports: list[AgentReport] = []
@@ -203,8 +232,14 @@ def terminal_command(argv: list[str] | None = None) -> int:
             reports.append(agent_report(kind, kappa=args.kappa,
                                         kappa_fraction=args.kappa_fraction,
                                         n_points=args.points))
-        except ConfigError as exc:
-            print(f"{PROG}: error: {kind}: {exc}", file=sys.stderr)
+        except ConfigError as exc:  # the kappa bound is the model's: known only here
+            message = str(exc)
+            for field, flag in (("kappa_fraction", "--kappa-fraction"), ("kappa", "--kappa"),
+                                ("n_points", "--points")):
+                if message.startswith(f"{field}:"):
+                    message = flag + message[len(field):]
+                    break
+            print(f"ltv-mpc: error: {kind}: {message}", file=sys.stderr)
             return 2
     to_stdout = args.json == "-"
     print("\n\n".join(format_report(rep) for rep in reports),
@@ -217,7 +252,7 @@ def terminal_command(argv: list[str] | None = None) -> int:
             with open(args.json, "w", encoding="utf-8") as stream:
                 json.dump({"agents": [report_json(rep) for rep in reports]}, stream, indent=2)
         except OSError as exc:
-            print(f"{PROG}: error: --json: cannot write {args.json!r}: {exc.strerror}",
+            print(f"ltv-mpc: error: --json: cannot write {args.json!r}: {exc.strerror}",
                   file=sys.stderr)
             return 2
     return 0

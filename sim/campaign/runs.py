@@ -221,17 +221,22 @@ def execute(items: Sequence[RunItem], executor: Any, *,
 
 
 def tqdm_progress(name: str, total: int, initial: int = 0) -> tuple[Progress, Callable[[], None]]:
-    """A tqdm bar on stderr as a progress callback, and the function that closes it.
+    """Progress on stderr as a callback, and the function that closes it: a tqdm bar on a
+    terminal; otherwise (a log file, a pipe, or without tqdm) one line per finished run,
+    ``name: done/total runs``."""
+    import sys
 
-    Without tqdm installed, a callback that does nothing.
-    """
+    stream = sys.stderr
     try:
         from tqdm import tqdm
     except ImportError:  # tqdm is optional
-        return (lambda _done, _total: None), (lambda: None)
-    import sys
+        tqdm = None
+    if tqdm is None or not stream.isatty():
+        def line(done: int, total: int) -> None:
+            print(f"{name}: {done}/{total} runs", file=stream, flush=True)
 
-    bar = tqdm(total=total, initial=initial, desc=name, unit="run", file=sys.stderr,
+        return line, (lambda: None)
+    bar = tqdm(total=total, initial=initial, desc=name, unit="run", file=stream,
                mininterval=0.5, dynamic_ncols=True)
 
     def update(done: int, total: int) -> None:

@@ -93,12 +93,20 @@ def add_campaign(sub: Any) -> None:
     camp.add_argument("--max-landers", type=int_at_least(1),
                       help="most quadcopters per boat, on pads 1 m apart (default 1, at most 4)")
     camp.add_argument("--solver", metavar="NAME",
-                      help="QP backend of every run (default osqp; `ltv-mpc simulate "
+                      help="QP backend of every run (default osqp_ipm; `ltv-mpc simulate "
                            "--solver` takes the same names)")
     camp.add_argument("--save-trajectories", action="store_true",
                       help="also store each run's arrays (trajectories/run-NNNNNN.npz)")
     add_executor_args(camp)
     add_json(camp, "the campaign summary")
+
+
+def _as_flag(message: str, fields: list[str]) -> str:
+    """``max_groups: got 9, ...`` as ``--max-groups: got 9, ...`` (the field a flag set)."""
+    for f in fields:
+        if message.startswith(f"{f}:"):
+            return f"--{f.replace('_', '-')}{message[len(f):]}"
+    return message
 
 
 def run_campaign_command(args: argparse.Namespace) -> int:
@@ -121,7 +129,10 @@ def run_campaign_command(args: argparse.Namespace) -> int:
     else:
         if args.runs is None:
             raise ConfigError("--runs: missing, expected the number of runs (or --resume DIR)")
-        config = CampaignConfig(**{f: getattr(args, f) for f in given})
+        try:
+            config = CampaignConfig(**{f: getattr(args, f) for f in given})
+        except ConfigError as exc:  # the config's field, named as the flag the user typed
+            raise ConfigError(_as_flag(str(exc), given)) from None
         out = args.out if args.out is not None else default_campaign_dir(config.seed)
     io = Output(args.json_path, quiet=args.quiet)
     with io.working(), executor_from(args) as executor:

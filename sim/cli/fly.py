@@ -8,6 +8,7 @@ records and ``logs/``.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from typing import Any
 
@@ -74,8 +75,9 @@ def run(args: argparse.Namespace) -> int:
     io.write_json(s)
     rendezvous = (f"rendezvous at {seconds(s.get('rendezvous_time'), '?')}"
                   if s.get("rendezvous") else "no rendezvous")
-    landing = (f"landed {distance(s.get('landing_offset_xy'), 'at an unknown offset')} from "
-               "the platform centre" if s.get("landed") else "did not land")
+    landing = (f"landed at {seconds(s.get('touchdown_time'), '?')}, "
+               f"{distance(s.get('landing_offset_xy'), 'an unknown offset')} from the platform "
+               "centre" if s.get("landed") else "did not land")
     io.say(f"{s['scenario']} ({s.get('clock')}): {rendezvous}; {landing}; "
            f"{s.get('messages_sent')} theta messages ({s.get('messages_on_wire')} on the wire); "
            f"outputs in {out}")
@@ -85,9 +87,17 @@ def run(args: argparse.Namespace) -> int:
                f"{'' if a['reason'] is None else ' - ' + a['reason']}; step "
                f"{a['step_ms']['median']:.1f} / {a['step_ms']['max']:.1f} ms median / max, "
                f"deadline misses {a['deadline_misses']}, held inputs {a['held_inputs']}, "
-               f"theta latency {lat['median']:.2f} / {lat['p99']:.2f} / {lat['max']:.2f} ms "
-               "median / p99 / max")
+               f"{_latency(lat)}")
     return 0 if s.get("complete") else 1
+
+
+def _latency(lat: dict[str, Any]) -> str:
+    """The theta messages' latency in words when there is none (no message arrived)."""
+    values = [lat.get(k) for k in ("median", "p99", "max")]
+    if not all(isinstance(v, int | float) and math.isfinite(v) for v in values):
+        return "no theta message received"
+    median, p99, most = values
+    return f"theta latency {median:.2f} / {p99:.2f} / {most:.2f} ms median / p99 / max"
 
 
 def _to_stderr(line: str) -> None:

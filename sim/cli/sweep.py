@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -40,6 +41,22 @@ def add_sweep(sub: Any) -> None:
     add_executor_args(sweep)
     sweep.add_argument("--json", dest="json_path", help="also write the table to FILE "
                        "('-' for stdout)")
+
+
+#: The table's shares of runs, and how the printed table names them as counts.
+_SHARES = {"landing_rate": "landed", "rendezvous_rate": "rendezvous",
+           "all_qps_solved": "all QPs solved"}
+
+
+def counted(table: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The per-point table for people: each share of runs as a count, ``landed 2/3``."""
+    out = []
+    for row in table:
+        runs = int(row["runs"])
+        out.append({_SHARES.get(k, k): (f"{round(v * runs)}/{runs}" if k in _SHARES and
+                                        math.isfinite(v) else "no runs" if k in _SHARES else v)
+                    for k, v in row.items()})
+    return out
 
 
 def run_sweep_command(args: argparse.Namespace) -> int:
@@ -93,6 +110,6 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     write_json({"params": [[p.path, list(p.values)] for p in params], "seeds": seeds,
                 "table": result.table}, args.json_path)
     if args.json_path != "-":
-        print(format_table(result.table))
+        print(format_table(counted(result.table)))
         print(f"{len(result.rows)} runs; outputs in {out}")
     return 0

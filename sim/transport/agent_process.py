@@ -42,6 +42,7 @@ import numpy as np
 from ltv_mpc.models.base import FloatArray
 from sim.agent import Agent, Observation, make_model
 from sim.channel import Message
+from sim.collector import StepCollector
 from sim.faults import inject_faults
 from sim.rendezvous import ThetaSet, initial_theta
 from sim.results import dumps_json
@@ -203,10 +204,14 @@ class AgentProcess:
         t0 = start.wait(self.cfg.ready_timeout)
         logger.info("%s: started, t0 = %.3f", self.name, t0)
         records = (Path(self.cfg.out_dir) / f"{self.name}.jsonl").open("w", encoding="utf-8")
-        stats = {"deadline_misses": 0, "skipped_states": 0, "state_latency_ms": []}
+        stats: dict[str, Any] = {"deadline_misses": 0, "skipped_states": 0,
+                                 "state_latency_ms": []}
+        collector = StepCollector()  # the garbage collector after an input is out
         try:
-            self._loop(agent, pub_theta, pub_input, t0, records, stats)
+            with collector:
+                self._loop(agent, pub_theta, pub_input, t0, records, stats, collector)
         finally:
+            stats["gc_between_steps"] = collector.summary()
             records.close()
             final = {"agent": self.i, "lost_at_sender": self.lost, "put": self.put_count,
                      "sequence": self.seq, "theta_latency_ms": self.inbox.latency_ms,
@@ -237,7 +242,7 @@ class AgentProcess:
             return item
 
     def _loop(self, agent: Agent, pub_theta: Any, pub_input: Any, t0: float, records: Any,
-              stats: dict[str, Any]) -> None:
+              stats: dict[str, Any], collector: StepCollector) -> None:
         s = self.s
         while True:
             x, att, t_received = self._next_state(stats)
@@ -267,6 +272,7 @@ class AgentProcess:
             records.write(dumps_json(self._record(agent, step, t, u, sent, late,
                                                   1e3 * (t_end - t_start))) + "\n")
             records.flush()
+            collector.between_steps()
 
     def _platform_check(self, agent: Agent, target: FloatArray | None,
                         t: float) -> FloatArray | None:

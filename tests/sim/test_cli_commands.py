@@ -210,11 +210,14 @@ def test_simulate_progress_is_on_stderr_and_quiet_silences_it(short, tmp_path, c
     assert captured.err == "" and captured.out.count("\n") == 1
 
 
-def test_campaign_progress_is_a_bar_on_stderr_and_quiet_silences_it(tmp_path, capfd):
+def test_campaign_progress_is_a_line_per_run_on_stderr_off_a_terminal(tmp_path, capfd):
+    """Captured, stderr is no terminal: one line per finished run, no bar's carriage returns
+    (a log keeps every line); ``--quiet`` silences it."""
     assert main(["campaign", "--runs", "2", "--workers", "1", "--duration", "0.3",
                  "--executor", "serial", "--out", str(tmp_path / "c")]) == 0
     captured = capfd.readouterr()
-    assert "campaign" in captured.err and "2/2" in captured.err and "2/2" not in captured.out
+    assert "campaign: 1/2 runs\ncampaign: 2/2 runs\n" in captured.err
+    assert "\r" not in captured.err and "2/2" not in captured.out
     assert main(["campaign", "--runs", "2", "--workers", "1", "--duration", "0.3",
                  "--executor", "serial", "--quiet", "--out", str(tmp_path / "q")]) == 0
     assert "2/2 [" not in capfd.readouterr().err

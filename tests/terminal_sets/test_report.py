@@ -38,13 +38,17 @@ def test_json_output(tmp_path, capsys):
     ["--agent", "quadcopter", "--kappa", "-0.5"],
     ["--kappa", "0.95"],  # inside the quadcopter's bound (1), outside the boat's (0.867)
     ["--kappa-fraction", "1.2"],
+    ["--kappa", "nan"],
 ])
 def test_bad_kappa_is_one_line_and_exit_2(argv, capsys):
+    """Each error names the flag as typed (not the library's field) and the range; only the
+    model's own bound (the boat's) is known after the parse."""
     assert terminal_command([*argv, "--quiet"]) == 2
     captured = capsys.readouterr()
     lines = captured.err.strip().splitlines()
     assert len(lines) == 1
-    assert "kappa" in lines[0] and "[0, " in lines[0]
+    assert lines[0].startswith("ltv-mpc: error: ")
+    assert f"{argv[-2]}: got" in lines[0] and "[0, " in lines[0]
     assert "Traceback" not in captured.err
     assert captured.out == ""
 
@@ -55,6 +59,15 @@ def test_progress_lines_on_stderr_and_quiet_silences_them(capsys):
     assert err.startswith("ltv-mpc terminal: boat (1/1): terminal ingredients")
     assert terminal_command(["--agent", "boat", "--points", "20", "--quiet"]) == 0
     assert capsys.readouterr().err == ""
+
+
+@pytest.mark.parametrize("points", ["0", "1", "x", "2.5"])
+def test_bad_points_are_refused_before_any_work(points, capsys):
+    """``--points`` below 2 (the check's half on the boundary, half inside) is a parse error:
+    no progress line first, the flag named."""
+    assert terminal_command(["--points", points]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--points: got" in err and "integer >= 2" in err
 
 
 def test_usage_error_is_one_line(capsys):

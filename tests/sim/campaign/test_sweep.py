@@ -140,3 +140,18 @@ def test_sweep_resume_sets_a_truncated_part_aside_and_computes_its_runs_again(tm
     assert main(["sweep", "--resume", str(out)]) == 2
     err = capsys.readouterr().err
     assert err == "ltv-mpc: error: resume: the store holds a 'campaign', expected a sweep\n"
+
+
+def test_the_printed_table_counts_runs_where_the_json_has_shares():
+    """People read ``landed 2/3``; the JSON table keeps the shares (``landing_rate``)."""
+    from sim.cli.sweep import counted
+
+    table = [{"epsilon": 0.1, "runs": 3, "landing_rate": 2 / 3, "rendezvous_rate": 1.0,
+              "all_qps_solved": 0.0, "theta_updates": 4.5},
+             {"epsilon": 0.2, "runs": 0, "landing_rate": float("nan"),
+              "rendezvous_rate": float("nan"), "all_qps_solved": float("nan"),
+              "theta_updates": float("nan")}]
+    first, empty = counted(table)
+    assert first == {"epsilon": 0.1, "runs": 3, "landed": "2/3", "rendezvous": "3/3",
+                     "all QPs solved": "0/3", "theta_updates": 4.5}
+    assert empty["landed"] == "no runs" and table[0]["landing_rate"] == 2 / 3
