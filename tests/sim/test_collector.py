@@ -60,5 +60,5 @@ def test_an_inner_loop_leaves_the_outer_loops_collector_alone():
 
 @pytest.mark.parametrize("bad", [0, -1, 2.5, True])
 def test_a_bad_middle_generation_period_is_a_one_line_error(bad):
-    with pytest.raises(ConfigError, match="middle_every: got .*expected an integer >= 1"):
+    with pytest.raises(ConfigError, match=r"middle_every: got .*expected an integer >= 1"):
         StepCollector(middle_every=bad)
