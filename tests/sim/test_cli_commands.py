@@ -62,7 +62,10 @@ def test_campaign_solver_flag_reaches_the_runs_and_a_bad_one_is_one_line(tmp_pat
     capfd.readouterr()
     rc = main(["campaign", "--runs", "1", "--solver", "nosuch", "--out", str(tmp_path / "d")])
     err = capfd.readouterr().err.strip()
-    assert rc == 2 and err.startswith("ltv-mpc: error: solver: got 'nosuch'") and "\n" not in err
+    assert rc == 2 and err.startswith("ltv-mpc: error: --solver: got 'nosuch'") and "\n" not in err
+    rc = main(["campaign", "--runs", "1", "--max-groups", "9", "--out", str(tmp_path / "e")])
+    err = capfd.readouterr().err.strip()
+    assert rc == 2 and err == "ltv-mpc: error: --max-groups: got 9, expected an integer in [1, 8]"
 
 
 def test_loss_sweep_json_to_stdout_parses_and_prints_counts(short, capfd):
@@ -300,3 +303,14 @@ def test_fly_connect_accepts_the_endpoints_zenoh_opens():
             "quic/10.0.0.1:7447?iface=eth0", "ws/host:80#x=1", "unixsock-stream//tmp/zenoh.sock"]
     args = p.parse_args(["fly", "nominal", *[f"--connect={e}" for e in good]])
     assert args.connect == good
+
+
+def test_fly_says_a_missing_theta_latency_in_words():
+    """No θ message arrived (a run without renegotiation): words, not ``nan / nan / nan``."""
+    from sim.cli.fly import _latency
+
+    nan = float("nan")
+    assert _latency({"median": nan, "p99": nan, "max": nan}) == "no theta message received"
+    assert _latency({"median": None, "p99": None, "max": None}) == "no theta message received"
+    assert _latency({"median": 0.5, "p99": 1.0, "max": 2.25}) == (
+        "theta latency 0.50 / 1.00 / 2.25 ms median / p99 / max")
