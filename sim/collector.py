@@ -1,9 +1,9 @@
 """Python's cyclic garbage collector kept out of the control steps.
 
-A collection of the older generations traverses every object the collector tracks: in a long
-process (a campaign's worker after many runs, a benchmark) it takes tens of milliseconds, and it
-falls inside whichever step allocates when a threshold is crossed, so the step's time says more
-about the process's history than about the controller. :class:`StepCollector` freezes what
+A collection of the older generations traverses every object the collector tracks, so in a
+long process (a campaign's worker after many runs, a benchmark) it is long, and it falls inside
+whichever step allocates when a threshold is crossed: the step's time then says more about the
+process's history than about the controller. :class:`StepCollector` freezes what
 the set-up built (:func:`gc.freeze`: never traversed again while frozen), disables the automatic
 collector for the loop, and collects where the loop says, between two steps, after the step's
 inputs are out: the youngest generation after every step, the middle one every
@@ -12,7 +12,9 @@ back then), so the cycles that reach it during a run wait until its end. What th
 between steps take is counted (:meth:`StepCollector.summary`).
 
 The collector's state is the process's: a loop inside another's (a run inside a benchmark that
-already holds one) leaves the outer loop's settings alone.
+already holds one) leaves the outer loop's settings alone, and a caller's own
+:func:`gc.freeze` stays as it was. The promise "never inside a step" holds for one loop at a
+time per process: two loops in two threads collect inside each other's steps.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from ltv_mpc.errors import bad_value
 _LOCK = threading.Lock()
 _DEPTH = 0  # loops holding the collector now (the outermost froze and disabled it)
 _WAS_ENABLED = True  # the automatic collector's state before the outermost loop
+_FROZE = False  # whether the outermost loop froze (not when the caller had frozen already)
 
 
 class StepCollector:
@@ -50,12 +53,15 @@ class StepCollector:
         self.total_ms = 0.0
 
     def __enter__(self) -> StepCollector:
-        global _DEPTH, _WAS_ENABLED
+        global _DEPTH, _WAS_ENABLED, _FROZE
         with _LOCK:
             if _DEPTH == 0:
                 _WAS_ENABLED = gc.isenabled()
                 gc.disable()
-                gc.freeze()
+                _FROZE = gc.get_freeze_count() == 0
+                if _FROZE:
+                    gc.collect(1)  # the young garbage goes now, not frozen for the loop
+                    gc.freeze()
             _DEPTH += 1
         return self
 
@@ -63,9 +69,12 @@ class StepCollector:
                  traceback: TracebackType | None) -> None:
         global _DEPTH
         with _LOCK:
+            if _DEPTH == 0:
+                raise RuntimeError("StepCollector: __exit__ without __enter__")
             _DEPTH -= 1
             if _DEPTH == 0:
-                gc.unfreeze()
+                if _FROZE:
+                    gc.unfreeze()
                 if _WAS_ENABLED:
                     gc.enable()
 

@@ -49,7 +49,8 @@ from ltv_mpc.solvers.osqp_ import DEFAULT_SETTINGS, OSQP_INFTY, OsqpBackend
 #: at the primal start and the multipliers given, each at least ``warm_slack_floor`` and
 #: ``warm_dual_floor``, the smaller of each pair raised until their product is at least
 #: ``warm_mu``. It stops as primal infeasible when the multipliers have become a certificate
-#: of it to ``eps_infeasible`` (OSQP's test and default ``eps_prim_inf``; 0: never).
+#: of it to ``eps_infeasible`` (OSQP's default ``eps_prim_inf``; the test in
+#: :func:`~ltv_mpc.solvers.ipm_kernels.ipm_solve`; 0: never).
 IPM_DEFAULTS: dict[str, Any] = {"eps": 1e-6, "max_iter": 80, "delta": 1e-9,
                                 "eps_infeasible": 1e-4,
                                 "initial_slack": 1.0, "initial_dual": 10.0,

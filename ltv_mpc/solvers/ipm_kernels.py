@@ -267,10 +267,13 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
     Returns ``(status, iterations)``, ``status`` one of :data:`SOLVED`, :data:`MAX_ITER`,
     :data:`NUMERICAL`, :data:`BAD_DATA`, :data:`INFEASIBLE`. With ``eps_inf > 0`` the
     iteration stops as primal infeasible when the rows' multipliers ``y`` have become a
-    certificate of it, OSQP's test on ``y`` itself: ``||A^T y||_inf <= eps_inf ||y||_inf`` and
-    ``u^T max(y, 0) + l^T min(y, 0) < -eps_inf ||y||_inf`` (the linear rows alone: a
-    certificate of theirs proves the whole QP infeasible). On an infeasible QP the multipliers
-    grow along that direction; on a feasible one no such ``y`` exists. The multiplier of the
+    certificate of it (the linear rows alone: a certificate of theirs proves the whole QP
+    infeasible): ``||A^T y||_inf <= eps_inf ||y||_inf`` and
+    ``s(y) + ||A^T y||_inf ||x||_1 < -eps_inf ||y||_inf``, with the bounds' support
+    ``s(y) = u^T max(y, 0) + l^T min(y, 0)``. Any feasible ``z`` has
+    ``s(y) >= y^T A z >= -||A^T y||_inf ||z||_1``, so no feasible point as small as the iterate
+    ``x`` exists. OSQP's test is the same on the step of ``y`` and without the second term. On
+    an infeasible QP the multipliers grow along such a direction. The multiplier of the
     terminal constraint (below) is in ``soc_lc[0]`` after the solve.
 
     With ``soc_on`` one convex constraint more, the terminal ellipsoid taken exactly:
@@ -425,8 +428,13 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
                     support += u[r] * vr
                 elif vr < 0.0 and (is_eq[r] or hl[r]):
                     support += l[r] * vr
+            x_one = 0.0
+            for j in range(n):
+                x_one += abs(x[j])
+            # any feasible z has support >= y^T A z >= -||A^T y||_inf ||z||_1: below that at
+            # the iterate's scale, no feasible point of that size exists
             if y_norm > 0.0 and aty_norm <= eps_inf * y_norm \
-                    and support < -eps_inf * y_norm:
+                    and support + aty_norm * x_one < -eps_inf * y_norm:
                 status = INFEASIBLE
                 break
         if it >= max_iter:

@@ -231,7 +231,9 @@ def tqdm_progress(name: str, total: int, initial: int = 0) -> tuple[Progress, Ca
         from tqdm import tqdm
     except ImportError:  # tqdm is optional
         tqdm = None
-    if tqdm is None or not stream.isatty():
+    if stream is None:  # no standard error at all (a detached process)
+        return (lambda _done, _total: None), (lambda: None)
+    if tqdm is None or not getattr(stream, "isatty", lambda: False)():
         def line(done: int, total: int) -> None:
             print(f"{name}: {done}/{total} runs", file=stream, flush=True)
 

@@ -338,8 +338,8 @@ def test_in_deviations_the_cone_slack_stays_measured_from_zero():
 
 def test_the_soft_qp_is_set_up_with_the_controller_not_at_the_step_that_needs_it(monkeypatch):
     """Under ``state_bounds="recover"`` the soft QP's controller exists from construction: the
-    real-time step whose measured state breaks a bound builds no controller (a build costs
-    several milliseconds of that step)."""
+    real-time step whose measured state breaks a bound builds no controller (a build would
+    fall inside that step)."""
     mpc = _controller("quad")
     x0 = np.zeros(9)
     x0[2], x0[5] = 10.0, -3.0

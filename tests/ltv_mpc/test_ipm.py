@@ -176,11 +176,25 @@ def test_the_infeasibility_test_never_stops_a_feasible_qp(seed):
     assert np.all(A @ x >= lo - 1e-6) and np.all(A @ x <= hi + 1e-6)
 
 
+@pytest.mark.parametrize("c", [100.0, 1e4, 1e5])
+@pytest.mark.parametrize("width", [1e-4, 1e-3])
+def test_a_thin_feasible_slab_far_from_the_origin_is_not_called_infeasible(c, width):
+    """min (x - c)^2 / 2 over c <= x <= c + width, written as two one-sided rows whose normals
+    cancel, the optimum on the lower face: the rows' multipliers can look like a certificate
+    (A^T y small against y, the bounds' support negative) unless the test weighs ||A^T y|| by
+    the size of x. (Without that weight the kernel said infeasible at width 1e-4.)"""
+    P = sp.csc_matrix(np.eye(1))
+    A = sp.csc_matrix(np.array([[1.0], [-1.0]]))
+    lo, hi = np.array([c, -(c + width)]), np.array([np.inf, np.inf])
+    status, _, x, _ = solve_structure(P, np.array([-c]), A, lo, hi, np.zeros(2, dtype=bool))
+    assert status == kern.SOLVED and c - 1e-6 * c <= x[0] <= c + width + 1e-6 * c
+
+
 def test_the_interior_point_reports_an_infeasible_mpc_qp_in_few_iterations(quad_setup):
     """A quadcopter measured at vz = -5 (beyond |vz| <= 4; its inputs close 0.2 m/s per step)
     with hard state bounds: the hard QP is infeasible. The interior point says so within a
     fraction of its iteration limit, and the hybrid takes its verdict without going on with
-    ADMM (OSQP needs hundreds of iterations for its own)."""
+    ADMM (OSQP needs many more iterations for its own)."""
     inside, outside = np.zeros(9), np.zeros(9)
     inside[2], inside[5] = 10.0, -3.0
     outside[2], outside[5] = 10.0, -5.0

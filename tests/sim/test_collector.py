@@ -58,6 +58,23 @@ def test_an_inner_loop_leaves_the_outer_loops_collector_alone():
         (gc.enable if was else gc.disable)()
 
 
+def test_a_callers_own_freeze_stays_and_an_unmatched_exit_is_refused():
+    gc.freeze()
+    try:
+        frozen = gc.get_freeze_count()
+        assert frozen > 0
+        with StepCollector():
+            pass
+        assert gc.get_freeze_count() == frozen  # not undone by the loop's exit
+    finally:
+        gc.unfreeze()
+    with pytest.raises(RuntimeError, match="without __enter__"):
+        StepCollector().__exit__(None, None, None)
+    with StepCollector():  # and the next loop still switches the collector off
+        assert not gc.isenabled()
+    assert gc.isenabled()
+
+
 @pytest.mark.parametrize("bad", [0, -1, 2.5, True])
 def test_a_bad_middle_generation_period_is_a_one_line_error(bad):
     with pytest.raises(ConfigError, match=r"middle_every: got .*expected an integer >= 1"):
