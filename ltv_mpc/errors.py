@@ -33,6 +33,14 @@ class SimulationError(LtvMpcError, RuntimeError):
     """The simulated plant left the domain of the model (non-finite state)."""
 
 
+def renamed(message: str, names: dict[str, str]) -> str:
+    """A :func:`bad_value` message with its field named as the user typed it (a command-line
+    flag for a library field): ``renamed("n_points: got 0, ...", {"n_points": "--points"})``
+    is ``"--points: got 0, ..."``; a message of another field is returned as it is."""
+    field = message.split(":", 1)[0]
+    return names[field] + message[len(field):] if field in names else message
+
+
 def bad_value(field: str, value: object, expected: str) -> ConfigError:
     """Build the standard one-line error for a wrong value.
 

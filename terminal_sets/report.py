@@ -13,7 +13,7 @@ from typing import Any, NoReturn
 
 import numpy as np
 
-from ltv_mpc.errors import ConfigError
+from ltv_mpc.errors import ConfigError, renamed
 from ltv_mpc.models import Boat, Model, Quadcopter, vehicle_class
 from ltv_mpc.models.base import FloatArray
 from terminal_sets.cache import to_json_dict
@@ -233,12 +233,8 @@ def terminal_command(argv: list[str] | None = None) -> int:
                                         kappa_fraction=args.kappa_fraction,
                                         n_points=args.points))
         except ConfigError as exc:  # the kappa bound is the model's: known only here
-            message = str(exc)
-            for field, flag in (("kappa_fraction", "--kappa-fraction"), ("kappa", "--kappa"),
-                                ("n_points", "--points")):
-                if message.startswith(f"{field}:"):
-                    message = flag + message[len(field):]
-                    break
+            message = renamed(str(exc), {"kappa_fraction": "--kappa-fraction",
+                                         "kappa": "--kappa", "n_points": "--points"})
             print(f"ltv-mpc: error: {kind}: {message}", file=sys.stderr)
             return 2
     to_stdout = args.json == "-"

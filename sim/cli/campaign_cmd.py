@@ -101,14 +101,6 @@ def add_campaign(sub: Any) -> None:
     add_json(camp, "the campaign summary")
 
 
-def _as_flag(message: str, fields: list[str]) -> str:
-    """``max_groups: got 9, ...`` as ``--max-groups: got 9, ...`` (the field a flag set)."""
-    for f in fields:
-        if message.startswith(f"{f}:"):
-            return f"--{f.replace('_', '-')}{message[len(f):]}"
-    return message
-
-
 def run_campaign_command(args: argparse.Namespace) -> int:
     """``ltv-mpc campaign``."""
     # output locations first: before the library is imported, so a bad one costs nothing
@@ -116,7 +108,7 @@ def run_campaign_command(args: argparse.Namespace) -> int:
     if args.out is not None and args.resume is None:
         prepare_out_dir(args.out, force=args.force, own_files=CAMPAIGN_FILES,
                         own_globs=CAMPAIGN_GLOBS)
-    from ltv_mpc.errors import ConfigError
+    from ltv_mpc.errors import ConfigError, renamed
     from sim.campaign import CampaignConfig, default_campaign_dir, resume_config, run_campaign
 
     given = [f for f in _CONFIG_FLAGS if getattr(args, f) is not None]
@@ -132,7 +124,8 @@ def run_campaign_command(args: argparse.Namespace) -> int:
         try:
             config = CampaignConfig(**{f: getattr(args, f) for f in given})
         except ConfigError as exc:  # the config's field, named as the flag the user typed
-            raise ConfigError(_as_flag(str(exc), given)) from None
+            raise ConfigError(renamed(str(exc), {f: f"--{f.replace('_', '-')}"
+                                                 for f in given})) from None
         out = args.out if args.out is not None else default_campaign_dir(config.seed)
     io = Output(args.json_path, quiet=args.quiet)
     with io.working(), executor_from(args) as executor:

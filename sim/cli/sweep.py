@@ -50,13 +50,13 @@ _SHARES = {"landing_rate": "landed", "rendezvous_rate": "rendezvous",
 
 def counted(table: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """The per-point table for people: each share of runs as a count, ``landed 2/3``."""
-    out = []
-    for row in table:
-        runs = int(row["runs"])
-        out.append({_SHARES.get(k, k): (f"{round(v * runs)}/{runs}" if k in _SHARES and
-                                        math.isfinite(v) else "no runs" if k in _SHARES else v)
-                    for k, v in row.items()})
-    return out
+    def cell(key: str, value: Any, runs: int) -> Any:
+        if key not in _SHARES:
+            return value
+        return f"{round(value * runs)}/{runs}" if math.isfinite(value) else "no runs"
+
+    return [{_SHARES.get(k, k): cell(k, v, int(row["runs"])) for k, v in row.items()}
+            for row in table]
 
 
 def run_sweep_command(args: argparse.Namespace) -> int:
