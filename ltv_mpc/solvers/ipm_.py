@@ -171,7 +171,9 @@ class KktStructure:
         self.b = np.zeros(N)
         self.hu, self.hl = np.zeros(m, dtype=np.bool_), np.zeros(m, dtype=np.bool_)
         k_soc = self.soc_cols.size
-        self.soc_work, self.soc_H = np.zeros((3, k_soc)), np.zeros((k_soc, k_soc))
+        kc = k_soc + 1 if k_soc else 0  # the cone's dimension
+        #: the cone's slack, multiplier and their work vectors; its scaling's matrices
+        self.soc_work, self.soc_H = np.zeros((13, kc)), np.zeros((4, kc, kc))
         self.soc_Lt = (np.zeros((0, 0)) if ellipsoid is None
                        else np.ascontiguousarray(np.asarray(ellipsoid[2], dtype=float).T))
 
@@ -345,8 +347,8 @@ class InteriorPoint:
         self._kernel: BoundKernel | None = None
         self._y, self._x, self._y_warm = np.zeros(0), np.zeros(0), np.zeros(0)
         self._l, self._u, self._c = np.zeros(0), np.zeros(0), np.zeros(0)
-        #: the terminal constraint's multiplier: of the last solve, the next warm start's
-        self._lc = np.zeros(1)
+        #: the terminal cone's multiplier (kc,): of the last solve, the next warm start's
+        self._lc = np.zeros(0)
         self._exact = False
 
     def setup(self, problem: QPProblem) -> None:
@@ -361,7 +363,7 @@ class InteriorPoint:
         self._l, self._u = np.zeros(lay.m), np.zeros(lay.m)
         self._c, self._c_origin = np.zeros(lay.nx), np.zeros(lay.nx)
         self._xN = np.ascontiguousarray(lay.x_cols[-1], dtype=np.int64)
-        self._lc[0] = 0.0
+        self._lc = np.zeros(self.structure.soc_work.shape[1])
         # load (or compile) the kernel now, not at the first QP OSQP leaves unsolved
         self._call(problem, problem.q, np.maximum(problem.l, -OSQP_INFTY),
                    np.minimum(problem.u, OSQP_INFTY), 0)
@@ -398,7 +400,7 @@ class InteriorPoint:
                 alpha += float(origin[lay.s_col])
         status, iterations = self._call(problem, q, l, u, int(s["max_iter"]), exact, alpha, warm)
         if status != kern.SOLVED:
-            self._lc[0] = 0.0  # a failed solve's multiplier (huge, tiny, NaN) starts no solve
+            self._lc[:] = 0.0  # a failed solve's multiplier (huge, tiny, NaN) starts no solve
         return int(status), int(iterations), x.copy(), self._y.copy()
 
     def _call(self, problem: QPProblem, q: FloatArray, l: FloatArray, u: FloatArray,

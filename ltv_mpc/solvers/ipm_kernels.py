@@ -148,59 +148,173 @@ def _mul_A(n: int, A_indptr: Any, A_indices: Any, A_data: Any, x: Any, out: Any)
                 out[A_indices[p]] += A_data[p] * xj
 
 
-#: Smoothing of the norm in the exact terminal constraint (``sqrt(||w||^2 + eps^2)``: the
-#: constraint is tightened by at most this, in the unit of ``||w||``).
-SOC_EPS = 1e-9
+# -- the terminal ellipsoid as a second-order cone ------------------------------------------
+#
+# The cone's vector is ``u = (alpha + z[s_col], Lt (z[cols] - c))`` (``u_0 = alpha`` without a
+# slack column), of dimension ``kc = len(cols) + 1``; ``u`` in the cone means
+# ``||u_1|| <= u_0``. Its slack ``s_c`` and multiplier ``lam`` are kept in the cone's interior
+# and scaled by Nesterov and Todd's point ``W`` (``W lam = W^{-1} s_c``), as in ECOS and
+# Clarabel.
 
 
 @njit(cache=True)
-def _soc_value(x: Any, cols: Any, s_col: int, Lt: Any, c: Any, alpha: float, w: Any) -> float:
-    """``g(x)`` of the exact terminal constraint; leaves ``w = Lt (x[cols] - c)``."""
+def _cone_map(x: Any, cols: Any, s_col: int, Lt: Any, c: Any, alpha: float, out: Any) -> None:
+    """``out = (alpha + x[s_col], Lt (x[cols] - c))`` (``x[s_col]`` is 0 for ``s_col < 0``)."""
     k = cols.shape[0]
-    ww = 0.0
+    out[0] = alpha + (x[s_col] if s_col >= 0 else 0.0)
     for a in range(k):
         acc = 0.0
         for b_ in range(k):
             acc += Lt[a, b_] * (x[cols[b_]] - c[b_])
-        w[a] = acc
-        ww += acc * acc
-    g = np.sqrt(ww + SOC_EPS * SOC_EPS) - alpha
-    if s_col >= 0:
-        g -= x[s_col]
-    return g
+        out[1 + a] = acc
 
 
 @njit(cache=True)
-def _soc_gradient(w: Any, Lt: Any, gw: Any) -> float:
-    """``gw = Lt^T w / rho`` (the gradient on ``x[cols]``); returns ``rho``."""
-    k = w.shape[0]
-    ww = 0.0
+def _cone_lin(dx: Any, cols: Any, s_col: int, Lt: Any, out: Any) -> None:
+    """``out = M dx``: the cone map's linear part, ``(dx[s_col], Lt dx[cols])``."""
+    k = cols.shape[0]
+    out[0] = dx[s_col] if s_col >= 0 else 0.0
     for a in range(k):
-        ww += w[a] * w[a]
-    rho = np.sqrt(ww + SOC_EPS * SOC_EPS)
-    for b_ in range(k):
         acc = 0.0
-        for a in range(k):
-            acc += Lt[a, b_] * w[a]
-        gw[b_] = acc / rho
-    return rho
+        for b_ in range(k):
+            acc += Lt[a, b_] * dx[cols[b_]]
+        out[1 + a] = acc
 
 
 @njit(cache=True)
-def _soc_hessian(w: Any, rho: float, Lt: Any, tmp: Any, H: Any) -> None:
-    """``H = Lt^T (I / rho - w w^T / rho^3) Lt`` (the Hessian of ``g`` on ``x[cols]``)."""
-    k = w.shape[0]
+def _cone_MT(v: Any, Lt: Any, out: Any) -> None:
+    """``out = Lt^T v_1``: the part of ``M^T v`` on the columns ``cols`` (the part on
+    ``s_col`` is ``v_0``)."""
+    k = out.shape[0]
     for b_ in range(k):
         acc = 0.0
         for a in range(k):
-            acc += w[a] * Lt[a, b_]
-        tmp[b_] = acc  # (Lt^T w)_b
-    for a in range(k):
-        for c in range(k):
-            acc = 0.0
-            for r in range(k):
-                acc += Lt[r, a] * Lt[r, c]
-            H[a, c] = acc / rho - tmp[a] * tmp[c] / rho**3
+            acc += Lt[a, b_] * v[1 + a]
+        out[b_] = acc
+
+
+@njit(cache=True)
+def _cone_det(u: Any) -> float:
+    """``u_0^2 - ||u_1||^2`` (positive in the cone's interior)."""
+    d = u[0] * u[0]
+    for i in range(1, u.shape[0]):
+        d -= u[i] * u[i]
+    return d
+
+
+@njit(cache=True)
+def _cone_dot(u: Any, v: Any) -> float:
+    acc = 0.0
+    for i in range(u.shape[0]):
+        acc += u[i] * v[i]
+    return acc
+
+
+@njit(cache=True)
+def _cone_step(u: Any, du: Any, alpha: float) -> float:
+    """``alpha`` shortened so that ``u + alpha du`` stays in the cone (``u`` inside): the first
+    positive root of ``det(u + a du) = 0``, where the path leaves it."""
+    qa = _cone_det(du)
+    qb = u[0] * du[0]
+    for i in range(1, u.shape[0]):
+        qb -= u[i] * du[i]
+    qb *= 2.0
+    qc = _cone_det(u)
+    if qa == 0.0:
+        if qb < 0.0:
+            alpha = min(alpha, -qc / qb)
+        return alpha
+    disc = qb * qb - 4.0 * qa * qc
+    if disc < 0.0:
+        return alpha  # no real root: det stays positive (qa > 0)
+    root = np.sqrt(disc)
+    r1 = (-qb - root) / (2.0 * qa) if qb >= 0.0 else (-qb + root) / (2.0 * qa)
+    r2 = qc / (qa * r1) if r1 != 0.0 else -1.0
+    if r1 > 0.0:
+        alpha = min(alpha, r1)
+    if r2 > 0.0:
+        alpha = min(alpha, r2)
+    return alpha
+
+
+@njit(cache=True)
+def _cone_interior(u: Any, floor: float) -> None:
+    """Move ``u`` along the cone's axis until ``u_0 - ||u_1|| >= floor``."""
+    nrm = 0.0
+    for i in range(1, u.shape[0]):
+        nrm += u[i] * u[i]
+    nrm = np.sqrt(nrm)
+    if not np.isfinite(u[0]) or u[0] - nrm < floor:
+        u[0] = nrm + floor if np.isfinite(nrm) else floor
+    if not np.isfinite(nrm):
+        for i in range(1, u.shape[0]):
+            u[i] = 0.0
+
+
+@njit(cache=True)
+def _nt_scaling(sc: Any, lam: Any, W: Any, Winv: Any, nu: Any) -> None:
+    """Nesterov-Todd scaling of the pair: ``W`` and ``W^{-1}`` (kc, kc) with
+    ``nu = W lam = W^{-1} sc`` (ECOS's formulas)."""
+    kc = sc.shape[0]
+    sn = np.sqrt(_cone_det(sc))
+    ln = np.sqrt(_cone_det(lam))
+    dot = 0.0
+    for i in range(kc):
+        dot += sc[i] * lam[i]
+    gamma = np.sqrt(0.5 * (1.0 + dot / (sn * ln)))
+    eta = np.sqrt(sn / ln)
+    w0 = (sc[0] / sn + lam[0] / ln) / (2.0 * gamma)
+    for i in range(kc):
+        for j in range(kc):
+            W[i, j] = 0.0
+    W[0, 0] = w0
+    for i in range(1, kc):
+        wi = (sc[i] / sn - lam[i] / ln) / (2.0 * gamma)
+        W[0, i] = W[i, 0] = wi
+    for i in range(1, kc):
+        for j in range(1, kc):
+            W[i, j] = W[0, i] * W[0, j] / (1.0 + w0)
+        W[i, i] += 1.0
+    for i in range(kc):
+        for j in range(kc):
+            sign = -1.0 if (i == 0) != (j == 0) else 1.0
+            Winv[i, j] = sign * W[i, j] / eta
+            W[i, j] *= eta
+    for i in range(kc):
+        acc = 0.0
+        for j in range(kc):
+            acc += W[i, j] * lam[j]
+        nu[i] = acc
+
+
+@njit(cache=True)
+def _jordan(u: Any, v: Any, out: Any) -> None:
+    """``out = u o v = (u^T v, u_0 v_1 + v_0 u_1)``."""
+    out[0] = _cone_dot(u, v)
+    for i in range(1, u.shape[0]):
+        out[i] = u[0] * v[i] + v[0] * u[i]
+
+
+@njit(cache=True)
+def _arrow_solve(nu: Any, r: Any, out: Any) -> None:
+    """``out`` with ``nu o out = r`` (``nu`` in the cone's interior)."""
+    kc = nu.shape[0]
+    d0 = nu[0] * r[0]
+    for i in range(1, kc):
+        d0 -= nu[i] * r[i]
+    d0 /= _cone_det(nu)
+    out[0] = d0
+    for i in range(1, kc):
+        out[i] = (r[i] - d0 * nu[i]) / nu[0]
+
+
+@njit(cache=True)
+def _matvec(Mt: Any, v: Any, out: Any) -> None:
+    for i in range(out.shape[0]):
+        acc = 0.0
+        for j in range(v.shape[0]):
+            acc += Mt[i, j] * v[j]
+        out[i] = acc
 
 
 @njit(cache=True)
@@ -259,11 +373,13 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
     complementarity at most ``eps``. The slacks start at ``max(their value at x, t0)`` and the
     multipliers centred, ``z = z0 t0 / t``. With ``warm``, the multipliers start from ``y_warm``
     (m,) instead (a previous solution's, OSQP's sign convention, the equalities' included) and
-    the terminal constraint's from ``soc_lc[0]``; each inequality's pair of slack (at ``x``) and
+    the terminal cone's from ``soc_lc`` (kc,); each inequality's pair of slack (at ``x``) and
     multiplier is then made strictly positive and not too far from the central path by
-    :func:`_warm_pair` (``t_floor``, ``z_floor``, ``mu_floor``). ``soc_lc`` (1,) gets the
-    terminal constraint's final multiplier. ``Vm`` (16, m), ``Vn`` (2, n), ``Ve`` (3, ne),
-    ``b`` (n + ne), ``Kx0`` (like ``Kx``) and ``pair_val`` (like ``pair_pos``) are scratch.
+    :func:`_warm_pair` (``t_floor``, ``z_floor``, ``mu_floor``), and the cone's pair moved
+    inside the cone by the same floors (along its axis), the smaller raised until
+    ``s_c^T lam >= mu_floor``. ``soc_lc`` gets the cone's final multiplier. ``Vm`` (16, m),
+    ``Vn`` (2, n), ``Ve`` (3, ne), ``b`` (n + ne), ``Kx0`` (like ``Kx``) and ``pair_val``
+    (like ``pair_pos``) are scratch.
     Returns ``(status, iterations)``, ``status`` one of :data:`SOLVED`, :data:`MAX_ITER`,
     :data:`NUMERICAL`, :data:`BAD_DATA`, :data:`INFEASIBLE`. With ``eps_inf > 0`` the
     iteration stops as primal infeasible when the rows' multipliers ``y`` have become a
@@ -274,14 +390,17 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
     ``s(y) >= y^T A z >= -||A^T y||_inf ||z||_1``, so no feasible point as small as the iterate
     ``x`` exists. OSQP's test is the same on the step of ``y`` and without the second term. On
     an infeasible QP the multipliers grow along such a direction. The multiplier of the
-    terminal constraint (below) is in ``soc_lc[0]`` after the solve.
+    terminal cone (below) is in ``soc_lc`` after the solve.
 
-    With ``soc_on`` one convex constraint more, the terminal ellipsoid taken exactly:
-    ``g(x) = sqrt(||w||^2 + SOC_EPS^2) - soc_alpha - x[soc_s] <= 0`` with
-    ``w = soc_Lt (x[soc_cols] - soc_c)`` (no slack term when ``soc_s < 0``), by its own slack
-    and multiplier; ``soc_pos`` (k, k) holds the positions in ``Kx`` of the block of
-    ``soc_cols`` and ``soc_s`` (k = len(soc_cols) + 1), ``soc_work`` (3, nx) and ``soc_H``
-    (nx, nx) are scratch.
+    With ``soc_on`` one constraint more, the terminal ellipsoid taken exactly as a
+    second-order cone: ``M x + g0 = (soc_alpha + x[soc_s], soc_Lt (x[soc_cols] - soc_c))``
+    in the cone ``||u_1|| <= u_0`` (``u_0 = soc_alpha`` when ``soc_s < 0``), of dimension
+    ``kc = len(soc_cols) + 1``, by its own slack ``s_c`` and multiplier ``lam`` (both in the
+    cone, ``s_c o lam -> 0`` in the Jordan product). They are scaled by their Nesterov-Todd
+    point ``W`` (:func:`_nt_scaling`), so that every constraint of the QP is linear in the
+    Newton system and its residuals fall by ``1 - alpha`` at a step ``alpha``; ``K`` gets
+    ``M^T W^{-2} M`` on the block of ``soc_cols`` and ``soc_s``, whose positions in ``Kx``
+    are ``soc_pos`` (kc, kc). ``soc_work`` (13, kc) and ``soc_H`` (4, kc, kc) are scratch.
     """
     m = l.shape[0]
     N = n + ne
@@ -326,16 +445,33 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
             if is_eq[r] and np.isfinite(y_warm[r]):
                 y[eq_index[r]] = y_warm[r]
     k_soc = soc_cols.shape[0]
-    sw, sgw, stmp = soc_work[0], soc_work[1], soc_work[2]
-    tc = lc = dtc = dlc = rpc = rcc = 0.0
-    rho = 1.0
+    kc = soc_work.shape[1]
+    sc, lam, dsc, dlam, rpv = (soc_work[0], soc_work[1], soc_work[2], soc_work[3],
+                               soc_work[4])
+    nu, rcv, dvec, vcone = soc_work[5], soc_work[6], soc_work[7], soc_work[8]
+    ws_a, wl_a, ctmp, mt = soc_work[9], soc_work[10], soc_work[11], soc_work[12, :k_soc]
+    Wc, Wci, Hc, LtH = soc_H[0], soc_H[1], soc_H[2], soc_H[3]
     if soc_on:
+        # the cone's slack at x and its multiplier, both strictly inside the cone
+        _cone_map(x, soc_cols, soc_s, soc_Lt, soc_c, soc_alpha, sc)
         if warm:
-            tc, lc = _warm_pair(-_soc_value(x, soc_cols, soc_s, soc_Lt, soc_c, soc_alpha, sw),
-                                soc_lc[0], t_floor, z_floor, mu_floor)
+            _cone_interior(sc, t_floor)
+            for i in range(kc):
+                lam[i] = soc_lc[i]
+            _cone_interior(lam, z_floor)
+            dot = _cone_dot(sc, lam)
+            if dot < mu_floor:  # the smaller of the two raised along the cone's axis
+                if _cone_det(sc) <= _cone_det(lam):
+                    sc[0] += (mu_floor - dot) / lam[0]
+                else:
+                    lam[0] += (mu_floor - dot) / sc[0]
         else:
-            tc = max(-_soc_value(x, soc_cols, soc_s, soc_Lt, soc_c, soc_alpha, sw), t0)
-            lc = z0 * t0 / tc
+            _cone_interior(sc, t0)
+            det = _cone_det(sc)
+            for i in range(kc):  # centred: sc o lam = z0 t0 e
+                lam[i] = z0 * t0 * (sc[i] if i == 0 else -sc[i]) / det
+        for i in range(kc):
+            dsc[i] = dlam[i] = 0.0
         nc += 1
     q_norm = 0.0
     for j in range(n):
@@ -380,13 +516,15 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
             rd[j] += s
             aty_norm = max(aty_norm, abs(s))
         if soc_on:
-            g = _soc_value(x, soc_cols, soc_s, soc_Lt, soc_c, soc_alpha, sw)
-            rho = _soc_gradient(sw, soc_Lt, sgw)
+            # rd -= M^T lam; the cone's primal residual M x + g0 - sc
+            _cone_MT(lam, soc_Lt, mt)
             for a in range(k_soc):
-                rd[soc_cols[a]] += lc * sgw[a]
+                rd[soc_cols[a]] -= mt[a]
             if soc_s >= 0:
-                rd[soc_s] -= lc
-            rpc = -g - tc
+                rd[soc_s] -= lam[0]
+            _cone_map(x, soc_cols, soc_s, soc_Lt, soc_c, soc_alpha, rpv)
+            for i in range(kc):
+                rpv[i] -= sc[i]
         res_d = 0.0
         for j in range(n):
             res_d = max(res_d, abs(rd[j]))
@@ -408,8 +546,9 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
                 res_p = max(res_p, abs(rpl[r]))
                 mu += tl[r] * zl[r]
         if soc_on:
-            res_p = max(res_p, abs(rpc))
-            mu += tc * lc
+            for i in range(kc):
+                res_p = max(res_p, abs(rpv[i]))
+            mu += _cone_dot(sc, lam)
         mu /= max(nc, 1)
         if not (res_d == res_d and res_p == res_p and mu == mu):
             status = NUMERICAL
@@ -453,16 +592,30 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
         for k in range(pair_pos.shape[0]):
             Kx[pair_pos[k]] += W[pair_row[k]] * pair_val[k]
         if soc_on:
-            # lc * Hessian of g on the terminal state, plus (lc / tc) grad g grad g^T
-            _soc_hessian(sw, rho, soc_Lt, stmp, soc_H)
-            ratio = lc / tc
+            # M^T W^{-2} M on the block of (cols, s_col), W the NT scaling of (sc, lam)
+            _nt_scaling(sc, lam, Wc, Wci, nu)
+            for i in range(kc):
+                for j in range(kc):
+                    acc = 0.0
+                    for p in range(kc):
+                        acc += Wci[i, p] * Wci[p, j]
+                    Hc[i, j] = acc
+            for a in range(k_soc):  # LtH[a, j] = (Lt^T H[1:, j])_a
+                for j in range(kc):
+                    acc = 0.0
+                    for r in range(k_soc):
+                        acc += soc_Lt[r, a] * Hc[1 + r, j]
+                    LtH[a, j] = acc
             for a in range(k_soc):
                 for c in range(a, k_soc):
-                    Kx[soc_pos[a, c]] += lc * soc_H[a, c] + ratio * sgw[a] * sgw[c]
+                    acc = 0.0
+                    for r in range(k_soc):
+                        acc += LtH[a, 1 + r] * soc_Lt[r, c]
+                    Kx[soc_pos[a, c]] += acc
                 if soc_s >= 0:
-                    Kx[soc_pos[a, k_soc]] -= ratio * sgw[a]
+                    Kx[soc_pos[a, k_soc]] += LtH[a, 0]
             if soc_s >= 0:
-                Kx[soc_pos[k_soc, k_soc]] += ratio
+                Kx[soc_pos[k_soc, k_soc]] += Hc[0, 0]
         for k in range(N):
             b[k] = 0.0
         factor(N, Kp, Ki, Kx, Lp, Li, Lx, D, Dinv, rp, rc, rpos, sign, PIVOT_EPS, b)
@@ -492,12 +645,27 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
                     s += A_data[p] * v[A_indices[p]]
                 b[iperm[j]] = -s
             if soc_on:
-                rcc = -tc * lc if phase == 0 else sigma_mu - tc * lc - dtc * dlc
-                vc = (rcc - lc * rpc) / tc
+                # the scaled complementarity's target: -nu o nu (predictor), then
+                # sigma mu e - nu o nu - (W^{-1} dsc_a) o (W dlam_a) (corrector)
+                _jordan(nu, nu, rcv)
+                for i in range(kc):
+                    rcv[i] = -rcv[i]
+                if phase == 1:
+                    _jordan(ws_a, wl_a, ctmp)
+                    rcv[0] += sigma_mu
+                    for i in range(kc):
+                        rcv[i] -= ctmp[i]
+                _arrow_solve(nu, rcv, dvec)
+                # b += M^T (W^{-1} d - W^{-2} rpv)
+                _matvec(Wci, dvec, vcone)
+                _matvec(Hc, rpv, ctmp)
+                for i in range(kc):
+                    vcone[i] -= ctmp[i]
+                _cone_MT(vcone, soc_Lt, mt)
                 for a in range(k_soc):
-                    b[iperm[soc_cols[a]]] -= sgw[a] * vc
+                    b[iperm[soc_cols[a]]] += mt[a]
                 if soc_s >= 0:
-                    b[iperm[soc_s]] += vc
+                    b[iperm[soc_s]] += vcone[0]
             for e in range(ne):
                 b[iperm[n + e]] = -re[e]
             ldl_solve(N, Lp, Li, Lx, Dinv, b)
@@ -516,17 +684,19 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
                     dtl[r], dzl[r], alpha = _side_step(rpl[r] + adx[r], rcl[r], tl[r], zl[r],
                                                        alpha)
             if soc_on:
-                gdx = 0.0
-                for a in range(k_soc):
-                    gdx += sgw[a] * dx[soc_cols[a]]
-                if soc_s >= 0:
-                    gdx -= dx[soc_s]
-                dtc = rpc - gdx
-                dlc = (rcc - lc * dtc) / tc
-                if dtc < 0.0:
-                    alpha = min(alpha, -tc / dtc)
-                if dlc < 0.0:
-                    alpha = min(alpha, -lc / dlc)
+                # dsc = M dx + rpv, dlam = W^{-1} d - W^{-2} dsc; both kept in the cone
+                _cone_lin(dx, soc_cols, soc_s, soc_Lt, dsc)
+                for i in range(kc):
+                    dsc[i] += rpv[i]
+                _matvec(Wci, dvec, dlam)
+                _matvec(Hc, dsc, ctmp)
+                for i in range(kc):
+                    dlam[i] -= ctmp[i]
+                alpha = _cone_step(sc, dsc, alpha)
+                alpha = _cone_step(lam, dlam, alpha)
+                if phase == 0:
+                    _matvec(Wci, dsc, ws_a)
+                    _matvec(Wc, dlam, wl_a)
             if phase == 0:
                 mu_aff = 0.0
                 for r in range(m):
@@ -535,7 +705,9 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
                     if hl[r]:
                         mu_aff += (tl[r] + alpha * dtl[r]) * (zl[r] + alpha * dzl[r])
                 if soc_on:
-                    mu_aff += (tc + alpha * dtc) * (lc + alpha * dlc)
+                    for i in range(kc):
+                        ctmp[i] = sc[i] + alpha * dsc[i]
+                    mu_aff += _cone_dot(ctmp, lam) + alpha * _cone_dot(ctmp, dlam)
                 mu_aff /= max(nc, 1)
                 sigma_mu = (mu_aff / mu) ** 3 * mu if mu > 0.0 else 0.0
         alpha = min(0.99 * alpha, 1.0)
@@ -543,8 +715,10 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
             x[j] += alpha * dx[j]
         for e in range(ne):
             y[e] += alpha * dy[e]
-        tc += alpha * dtc
-        lc += alpha * dlc
+        if soc_on:
+            for i in range(kc):
+                sc[i] += alpha * dsc[i]
+                lam[i] += alpha * dlam[i]
         for r in range(m):
             ax[r] += alpha * adx[r]
             if hu[r]:
@@ -555,7 +729,9 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
                 zl[r] += alpha * dzl[r]
     for r in range(m):
         y_out[r] = y[eq_index[r]] if is_eq[r] else zu[r] - zl[r]
-    soc_lc[0] = lc
+    if soc_on:
+        for i in range(kc):
+            soc_lc[i] = lam[i]
     return status, it
 
 

@@ -91,6 +91,129 @@ def test_interior_point_meets_the_optimality_conditions_of_random_qps(seed):
         clarabel_objective(P, q, A, lo, hi, eq), rel=1e-6, abs=1e-6)
 
 
+def interior_cone_point(rng, kc):
+    """A random point strictly inside the second-order cone of dimension ``kc``."""
+    u = rng.standard_normal(kc)
+    u[0] = np.linalg.norm(u[1:]) * (1.0 + rng.uniform(0.05, 2.0))
+    return u
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_the_nesterov_todd_point_scales_the_cone_pair_onto_one_point(seed):
+    """``W lam = W^{-1} s = nu`` with ``W`` symmetric and ``W^{-1}`` its inverse; the scaled
+    point keeps the complementarity (``nu^T nu = s^T lam``); the arrow solve inverts the
+    Jordan product; the step to the boundary stops where the cone's determinant vanishes."""
+    rng = np.random.default_rng(seed)
+    kc = 10
+    s, lam = interior_cone_point(rng, kc), interior_cone_point(rng, kc)
+    W, Winv, nu = np.zeros((kc, kc)), np.zeros((kc, kc)), np.zeros(kc)
+    kern._nt_scaling.py_func(s, lam, W, Winv, nu)
+    assert np.allclose(W, W.T) and np.allclose(W @ Winv, np.eye(kc), atol=1e-10)
+    assert np.allclose(W @ lam, nu) and np.allclose(Winv @ s, nu)
+    assert nu @ nu == pytest.approx(s @ lam, rel=1e-12)
+    r, d, back = rng.standard_normal(kc), np.zeros(kc), np.zeros(kc)
+    kern._arrow_solve.py_func(nu, r, d)
+    kern._jordan.py_func(nu, d, back)
+    assert np.allclose(back, r, atol=1e-10)
+    step = -3.0 * interior_cone_point(rng, kc)  # leaves the cone
+    a = kern._cone_step.py_func(s, step, 1.0e6)
+    assert 0.0 < a < 1.0e6
+    assert kern._cone_det.py_func(s + a * step) == pytest.approx(0.0, abs=1e-9 * (s @ s))
+    assert kern._cone_det.py_func(s + 0.99 * a * step) > 0.0 and (s + 0.99 * a * step)[0] > 0
+    inward = interior_cone_point(rng, kc)  # stays inside for every step length
+    assert kern._cone_step.py_func(s, inward, 1.0e6) == 1.0e6
+
+
+def ellipsoid_qp(rng, n=24, m_eq=5, m_in=20, slack=True):
+    """A random QP (as :func:`random_qp`) with one constraint more, ``||L^T (z[cols] - c)|| <=
+    alpha + z[s]`` (``z[s] >= 0`` priced by ``q[s]``; without ``slack``, ``<= alpha``): the
+    centre ``c`` at a point meeting the rows (feasible without the slack too), ``alpha`` half
+    the distance of the rows-only optimum (the cone binds)."""
+    P, q, A, lo, hi, eq = random_qp(rng, n=n, m_eq=m_eq, m_in=m_in)
+    cols = np.arange(n - 7, n - 1)
+    s_col = n - 1 if slack else -1
+    M = rng.standard_normal((cols.size, cols.size))
+    L = np.linalg.cholesky(M @ M.T + np.eye(cols.size))
+    status, _, z, _ = solve_structure(sp.identity(n, format="csc"), np.zeros(n), A, lo, hi, eq)
+    assert status == kern.SOLVED
+    status, _, x_free, _ = solve_structure(P, q, A, lo, hi, eq)
+    assert status == kern.SOLVED
+    c = z[cols]
+    alpha = 0.5 * float(np.linalg.norm(L.T @ (x_free[cols] - c)))
+    if slack:  # z[s] >= 0, and a price on it
+        A = sp.vstack([A, sp.csc_matrix(([1.0], ([0], [s_col])), shape=(1, n))]).tocsc()
+        lo, hi = np.append(lo, 0.0), np.append(hi, np.inf)
+        eq = np.append(eq, False)
+        q = q.copy()
+        q[s_col] = 3.0
+    return P, q, A, lo, hi, eq, cols, s_col, L, c, alpha
+
+
+def clarabel_with_cone(P, q, A, lo, hi, eq, cols, s_col, L, c, alpha):
+    """Clarabel's solution with the terminal constraint as its second-order cone."""
+    n = P.shape[0]
+    Aeq, Ain = A[eq], A[~eq]
+    up, dn = np.isfinite(hi[~eq]), np.isfinite(lo[~eq])
+    G = np.zeros((cols.size + 1, n))  # s = b - G z = (alpha + z[s], L^T (z[cols] - c))
+    if s_col >= 0:
+        G[0, s_col] = -1.0
+    G[1:, cols] = -L.T
+    Ac = sp.vstack([Aeq, Ain[up], -Ain[dn], sp.csc_matrix(G)]).tocsc()
+    b = np.concatenate([lo[eq], hi[~eq][up], -lo[~eq][dn], [alpha], -L.T @ c])
+    cones = [clarabel.ZeroConeT(int(eq.sum())),
+             clarabel.NonnegativeConeT(int(up.sum() + dn.sum())),
+             clarabel.SecondOrderConeT(cols.size + 1)]
+    settings = clarabel.DefaultSettings()
+    settings.verbose = False
+    sol = clarabel.DefaultSolver(sp.csc_matrix(P), q, Ac, b, cones, settings).solve()
+    assert str(sol.status) == "Solved"
+    return np.array(sol.x), sol.obj_val
+
+
+@pytest.mark.parametrize("slack", [True, False])
+@pytest.mark.parametrize("seed", range(4))
+def test_the_terminal_cone_is_solved_exactly_as_clarabels_second_order_cone(seed, slack):
+    """With the ellipsoid as its cone (Nesterov-Todd scaled), the interior point finds
+    Clarabel's optimum, the cone binding. With the slack (as the MPC's QP has it), warm from
+    that solution and its cone multiplier, a QP whose centre moved is solved again in fewer
+    iterations than cold; without it, only the optimum is checked (the warm start was seen
+    to take more iterations than cold there)."""
+    rng = np.random.default_rng(40 + seed)
+    P, q, A, lo, hi, eq, cols, s_col, L, c, alpha = ellipsoid_qp(rng, slack=slack)
+    s = KktStructure(P, A, eq, ellipsoid=(cols, s_col, L))
+    lam = np.zeros(cols.size + 1)
+
+    def solve(c, start=None):
+        x, y, y_warm = np.zeros(P.shape[0]), np.zeros(A.shape[0]), np.zeros(A.shape[0])
+        if start is not None:
+            x[:], y_warm[:] = start
+        status, it = s.kernel()(P.data, A.data, q, np.maximum(lo, -1e30), np.minimum(hi, 1e30),
+                                x, y, 80, 1e-8, 1e-9, 1.0, 10.0, True, c, alpha,
+                                start is not None, y_warm, IPM_DEFAULTS["warm_slack_floor"],
+                                IPM_DEFAULTS["warm_dual_floor"], IPM_DEFAULTS["warm_mu"], lam,
+                                IPM_DEFAULTS["eps_infeasible"])
+        return status, it, x, y
+
+    status, _, x, y = solve(c)
+    assert status == kern.SOLVED
+    x_ref, value = clarabel_with_cone(P, q, A, lo, hi, eq, cols, s_col, L, c, alpha)
+    Pf = (P + P.T - sp.diags(P.diagonal())).toarray()
+    assert 0.5 * x @ Pf @ x + q @ x == pytest.approx(value, rel=1e-6, abs=1e-6)
+    assert np.max(np.abs(x - x_ref)) < 1e-4 * (1 + np.abs(x_ref).max())
+    radius = alpha + (x[s_col] if slack else 0.0)
+    w = np.linalg.norm(L.T @ (x[cols] - c))
+    assert w <= radius + 1e-7 and w == pytest.approx(radius, abs=1e-5)  # binding, and kept
+    assert lam[0] > np.linalg.norm(lam[1:]) > 0  # the multiplier: inside its cone, not zero
+    lam_first = lam.copy()
+    c2 = c + 0.02 * rng.standard_normal(c.size)
+    status_c, it_cold, x_cold, _ = solve(c2)
+    lam[:] = lam_first
+    status_w, it_warm, x_warm, _ = solve(c2, start=(x, y))
+    assert status_c == status_w == kern.SOLVED
+    assert it_warm < it_cold or not slack
+    assert np.max(np.abs(x_warm - x_cold)) < 1e-4 * (1 + np.abs(x_cold).max())
+
+
 @pytest.mark.parametrize("seed", range(4))
 def test_a_warm_start_reaches_the_same_optimum_in_fewer_iterations(seed):
     """Warm from the solution of a nearby QP (its cost moved by 2 %), the interior point finds
