@@ -67,7 +67,10 @@ _STATUS = {kern.SOLVED: (SolveStatus.SOLVED, "solved"),
            kern.MAX_ITER: (SolveStatus.MAX_ITERATIONS, "maximum iterations reached"),
            kern.NUMERICAL: (SolveStatus.NUMERICAL_ERROR, "non-finite iterate"),
            kern.BAD_DATA: (SolveStatus.FAILED, "bad data: some l > u or NaN bound"),
-           kern.INFEASIBLE: (SolveStatus.PRIMAL_INFEASIBLE, "primal infeasible")}
+           kern.INFEASIBLE: (SolveStatus.PRIMAL_INFEASIBLE, "primal infeasible"),
+           # no certificate: the primal residual stopped falling above the tolerance
+           kern.STALLED: (SolveStatus.MAX_ITERATIONS, "stalled: primal residual above the "
+                          "tolerance, complementarity converged")}
 
 
 def minimum_degree(N: int, I: np.ndarray, J: np.ndarray) -> np.ndarray:

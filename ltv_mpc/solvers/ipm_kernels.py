@@ -26,7 +26,12 @@ from numba import njit
 BIG = 1e20
 
 #: ``ipm_solve`` status codes.
-SOLVED, MAX_ITER, NUMERICAL, BAD_DATA, INFEASIBLE = 1, 0, 2, 3, 4
+SOLVED, MAX_ITER, NUMERICAL, BAD_DATA, INFEASIBLE, STALLED = 1, 0, 2, 3, 4, 5
+
+#: The stall test: with the mean complementarity below ``STALL_MU * eps``, a primal residual
+#: above the tolerance that has not fallen by ``STALL_DROP`` in ``STALL_ITERS`` iterations in a
+#: row stops the solve (:data:`STALLED`).
+STALL_MU, STALL_DROP, STALL_ITERS = 1e-2, 0.1, 3
 
 #: Dynamic regularization of the LDL^T: a pivot below ``PIVOT_EPS`` (or of the wrong sign) is
 #: replaced by ``PIVOT_DELTA`` with its block's sign (Clarabel's defaults).
@@ -381,7 +386,8 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
     ``Vn`` (2, n), ``Ve`` (3, ne), ``b`` (n + ne), ``Kx0`` (like ``Kx``) and ``pair_val``
     (like ``pair_pos``) are scratch.
     Returns ``(status, iterations)``, ``status`` one of :data:`SOLVED`, :data:`MAX_ITER`,
-    :data:`NUMERICAL`, :data:`BAD_DATA`, :data:`INFEASIBLE`. With ``eps_inf > 0`` the
+    :data:`NUMERICAL`, :data:`BAD_DATA`, :data:`INFEASIBLE`, :data:`STALLED` (see
+    :data:`STALL_MU`: a QP infeasible by about its tolerance ends there). With ``eps_inf > 0`` the
     iteration stops as primal infeasible when the rows' multipliers ``y`` have become a
     certificate of it (the linear rows alone: a certificate of theirs proves the whole QP
     infeasible): ``||A^T y||_inf <= eps_inf ||y||_inf`` and
@@ -495,6 +501,7 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
         pair_val[k] = A_data[pair_a[k]] * A_data[pair_b[k]]
     status = MAX_ITER
     it = 0
+    stall, res_p_last = 0, np.inf
     while True:
         # residuals: rd = P x + q + A^T y, the primal ones, the mean complementarity
         for j in range(n):
@@ -553,10 +560,18 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
         if not (res_d == res_d and res_p == res_p and mu == mu):
             status = NUMERICAL
             break
-        if (res_d <= eps * (1.0 + q_norm) and res_p <= eps * (1.0 + max(b_norm, ax_norm))
-                and mu <= eps):
+        p_tol = eps * (1.0 + max(b_norm, ax_norm))
+        if res_d <= eps * (1.0 + q_norm) and res_p <= p_tol and mu <= eps:
             status = SOLVED
             break
+        # complementarity converged and the primal residual stuck: the iterate approaches a
+        # point of least infeasibility, where the next steps end in a non-finite iterate
+        if mu <= STALL_MU * eps and res_p > p_tol:
+            stall = stall + 1 if res_p > (1.0 - STALL_DROP) * res_p_last else 0
+            if stall >= STALL_ITERS:
+                status = STALLED
+                break
+        res_p_last = res_p
         if eps_inf > 0.0 and it > 0:
             y_norm = 0.0
             support = 0.0  # u^T max(y, 0) + l^T min(y, 0), over the rows with that bound

@@ -288,6 +288,27 @@ def test_infeasible_and_bad_data_are_statuses():
     assert solve_structure(P, q, A, lo4, hi4, eq)[0] == kern.BAD_DATA
 
 
+@pytest.mark.parametrize("gap", [1e-5, 1e-4])
+def test_a_qp_infeasible_by_about_its_tolerance_stalls_early_and_says_so(gap):
+    """``x0 + x1 + x2 = 1`` under bounds summing to ``1 - gap``: too close to feasible for a
+    certificate, so the iterate approaches the point of least infeasibility, complementarity
+    converging and the primal residual stuck. The solve stops there as stalled (the backend's
+    "maximum iterations", which the controller retries on the soft QP) within 20 iterations,
+    where it ran to the limit of 80 before (and, on a campaign's MPC QP, into a non-finite
+    iterate)."""
+    P = sp.csc_matrix(np.eye(3))
+    A = sp.csc_matrix(np.array([[1.0, 1.0, 1.0], [1, 0, 0], [0, 1, 0], [0, 0, 1]]))
+    lo = np.array([1.0, -np.inf, -np.inf, -np.inf])
+    hi = np.array([1.0, 0.3, 0.3, 0.4 - gap])
+    eq = np.array([True, False, False, False])
+    status, it, _, _ = solve_structure(P, np.zeros(3), A, lo, hi, eq, eps=1e-6, max_iter=80)
+    assert status == kern.STALLED and it < 20
+    feasible = hi.copy()
+    feasible[3] = 0.4 + gap  # the same QP, feasible by the gap: solved, not stalled
+    status, _, x, _ = solve_structure(P, np.zeros(3), A, lo, feasible, eq, eps=1e-6)
+    assert status == kern.SOLVED and abs(x.sum() - 1.0) < 1e-6
+
+
 @pytest.mark.parametrize("seed", range(6))
 def test_the_infeasibility_test_never_stops_a_feasible_qp(seed):
     """The random QPs are feasible by construction, their optima on the bounds with multipliers
