@@ -621,10 +621,11 @@ class HybridBackend(OsqpBackend):
         verdict), warm from OSQP's iterate; and should the interior point fail too, OSQP on
         from its own iterate up to ``osqp_max_iter`` (or, after an infeasibility verdict, that
         verdict). An infeasibility certificate of the interior point's is the result (primal
-        infeasible; the hold ends). For ``ipm_hold`` solves after the interior point took over,
-        it goes straight to the interior point, warm from the warm start given; should that
-        fail, OSQP solves the QP (within its budget, then on up to ``osqp_max_iter``) and the
-        hold ends."""
+        infeasible; the hold ends), and so is its stall (maximum iterations, see
+        :data:`~ltv_mpc.solvers.ipm_kernels.STALLED`). For ``ipm_hold`` solves after the
+        interior point took over, it goes straight to the interior point, warm from the warm
+        start given; should that fail, OSQP solves the QP (within its budget, then on up to
+        ``osqp_max_iter``) and the hold ends."""
         start = time.perf_counter()
         holding = self._hold_left > 0
         held = holding and self._warm_given and self._problem is not None and (
@@ -690,8 +691,8 @@ class HybridBackend(OsqpBackend):
     def _interior(self, first: SolveResult | None, x0: FloatArray | None,
                   y0: FloatArray | None, start: float, how: str) -> SolveResult | None:
         """The interior point from ``(x0, y0)`` (deviations when shifted): its result (solved,
-        or primal infeasible with its certificate), or ``None`` when it failed (its iterations,
-        raw status and time then in ``_failed``)."""
+        primal infeasible with its certificate, or stalled), or ``None`` when it failed (its
+        iterations, raw status and time then in ``_failed``)."""
         assert self._problem is not None
         t_ipm = time.perf_counter()
         code, iterations, x, y = self._ipm.solve(self._problem, self._q_sent, self._l,
@@ -702,7 +703,10 @@ class HybridBackend(OsqpBackend):
         status, raw = _STATUS[code]
         if self._shifted:
             x += self._origin
-        verdict = status is SolveStatus.PRIMAL_INFEASIBLE  # its multipliers a certificate
+        # its multipliers a certificate of infeasibility; or a stall, the QP infeasible to
+        # within about its tolerance (no certificate): ADMM on would only find a point that
+        # breaks a bound by as much, where the controller can take the soft QP
+        verdict = status is SolveStatus.PRIMAL_INFEASIBLE or code == kern.STALLED
         if not verdict and not checked(status, x).usable:
             self._failed = (iterations, raw, ipm_ms)
             return None

@@ -669,6 +669,25 @@ def test_an_infeasibility_verdict_stands_when_the_interior_point_fails(quad_setu
     assert result.iterations == 10  # no ADMM after the verdict
 
 
+def test_a_stalled_interior_point_is_the_hybrids_result(quad_setup, monkeypatch):
+    """A stall (a QP infeasible by about the tolerance) stands as the hybrid's result, as an
+    infeasibility verdict does: maximum iterations (the controller's cue for the soft QP),
+    without ADMM going on to a point that breaks a bound by as much."""
+    from ltv_mpc.solvers.ipm_ import InteriorPoint
+
+    hybrid = mpc(quad_setup, "osqp_ipm", solver_settings={"admm_budget": 1})
+    real = InteriorPoint.solve
+
+    def stalls(self, *args, **kwargs):
+        return (kern.STALLED, *real(self, *args, **kwargs)[1:])
+
+    monkeypatch.setattr(InteriorPoint, "solve", stalls)
+    result = hybrid.backend.solve()
+    assert hybrid.backend.ipm_solves == 1
+    assert result.status is SolveStatus.MAX_ITERATIONS and "stalled" in result.raw_status
+    assert "ADMM on" not in result.raw_status
+
+
 def test_no_interior_point_past_the_deadline(quad_setup, monkeypatch):
     hybrid = mpc(quad_setup, "osqp_ipm")
     _osqp_stops_with(monkeypatch, SolveStatus.MAX_ITERATIONS, 10)
