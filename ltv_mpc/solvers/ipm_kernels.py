@@ -12,7 +12,8 @@ reduced KKT matrix
 
 once by an up-looking sparse LDL^T whose pattern and ordering are fixed at set-up, and solves
 with it twice (predictor and corrector). Every kernel is a plain function of arrays, cached on
-disk (``cache=True``).
+disk (``cache=True``), with numpy's error model: a division by zero gives an infinite or NaN
+value, which the iteration reports as :data:`NUMERICAL`, never an exception.
 """
 
 from __future__ import annotations
@@ -30,7 +31,9 @@ SOLVED, MAX_ITER, NUMERICAL, BAD_DATA, INFEASIBLE, STALLED = 1, 0, 2, 3, 4, 5
 
 #: The stall test: with the mean complementarity below ``STALL_MU * eps``, a primal residual
 #: above the tolerance that has not fallen by ``STALL_DROP`` in ``STALL_ITERS`` iterations in a
-#: row stops the solve (:data:`STALLED`).
+#: row stops the solve (:data:`STALLED`). A QP whose linear rows are infeasible by about the
+#: tolerance ends there; one made infeasible by the terminal cone (no slack) mostly ends as
+#: :data:`NUMERICAL`, the cone's pair reaching its boundary first.
 STALL_MU, STALL_DROP, STALL_ITERS = 1e-2, 0.1, 3
 
 #: Dynamic regularization of the LDL^T: a pivot below ``PIVOT_EPS`` (or of the wrong sign) is
@@ -38,7 +41,7 @@ STALL_MU, STALL_DROP, STALL_ITERS = 1e-2, 0.1, 3
 PIVOT_EPS, PIVOT_DELTA = 1e-13, 2e-7
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def etree(N: int, Kp: Any, Ki: Any, parent: Any, Lnz: Any, work: Any) -> None:
     """Elimination tree ``parent`` and column counts ``Lnz`` of the upper-triangular CSC
     pattern ``(Kp, Ki)`` of size ``N`` (QDLDL's ``etree``)."""
@@ -58,7 +61,7 @@ def etree(N: int, Kp: Any, Ki: Any, parent: Any, Lnz: Any, work: Any) -> None:
                 i = parent[i]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def row_patterns(N: int, Kp: Any, Ki: Any, parent: Any, Lp: Any, Li: Any, rp_count: Any,
                  mark: Any, stack: Any) -> None:
     """Row indices ``Li`` of ``L`` (column by column, rows increasing), from the tree.
@@ -87,7 +90,7 @@ def row_patterns(N: int, Kp: Any, Ki: Any, parent: Any, Lp: Any, Li: Any, rp_cou
                 rp_count[k] += 1
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def factor(N: int, Kp: Any, Ki: Any, Kx: Any, Lp: Any, Li: Any, Lx: Any, D: Any, Dinv: Any,
            rp: Any, rc: Any, rpos: Any, sign: Any, delta: float, y: Any) -> int:
     """Numeric LDL^T of the upper-triangular CSC ``(Kp, Ki, Kx)`` on the fixed pattern.
@@ -125,7 +128,7 @@ def factor(N: int, Kp: Any, Ki: Any, Kx: Any, Lp: Any, Li: Any, Lx: Any, D: Any,
     return replaced
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def ldl_solve(N: int, Lp: Any, Li: Any, Lx: Any, Dinv: Any, x: Any) -> None:
     """Overwrite ``x`` with ``(L D L^T)^{-1} x``."""
     for i in range(N):
@@ -141,7 +144,7 @@ def ldl_solve(N: int, Lp: Any, Li: Any, Lx: Any, Dinv: Any, x: Any) -> None:
         x[i] = s
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _mul_A(n: int, A_indptr: Any, A_indices: Any, A_data: Any, x: Any, out: Any) -> None:
     """``out = A x``."""
     for r in range(out.shape[0]):
@@ -162,7 +165,7 @@ def _mul_A(n: int, A_indptr: Any, A_indices: Any, A_data: Any, x: Any, out: Any)
 # Clarabel.
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _cone_map(x: Any, cols: Any, s_col: int, Lt: Any, c: Any, alpha: float, out: Any) -> None:
     """``out = (alpha + x[s_col], Lt (x[cols] - c))`` (``x[s_col]`` is 0 for ``s_col < 0``)."""
     k = cols.shape[0]
@@ -174,7 +177,7 @@ def _cone_map(x: Any, cols: Any, s_col: int, Lt: Any, c: Any, alpha: float, out:
         out[1 + a] = acc
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _cone_lin(dx: Any, cols: Any, s_col: int, Lt: Any, out: Any) -> None:
     """``out = M dx``: the cone map's linear part, ``(dx[s_col], Lt dx[cols])``."""
     k = cols.shape[0]
@@ -186,7 +189,7 @@ def _cone_lin(dx: Any, cols: Any, s_col: int, Lt: Any, out: Any) -> None:
         out[1 + a] = acc
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _cone_MT(v: Any, Lt: Any, out: Any) -> None:
     """``out = Lt^T v_1``: the part of ``M^T v`` on the columns ``cols`` (the part on
     ``s_col`` is ``v_0``)."""
@@ -198,7 +201,7 @@ def _cone_MT(v: Any, Lt: Any, out: Any) -> None:
         out[b_] = acc
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _cone_det(u: Any) -> float:
     """``u_0^2 - ||u_1||^2`` (positive in the cone's interior)."""
     d = u[0] * u[0]
@@ -207,7 +210,7 @@ def _cone_det(u: Any) -> float:
     return d
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _cone_dot(u: Any, v: Any) -> float:
     acc = 0.0
     for i in range(u.shape[0]):
@@ -215,7 +218,7 @@ def _cone_dot(u: Any, v: Any) -> float:
     return acc
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _cone_step(u: Any, du: Any, alpha: float) -> float:
     """``alpha`` shortened so that ``u + alpha du`` stays in the cone (``u`` inside): the first
     positive root of ``det(u + a du) = 0``, where the path leaves it."""
@@ -242,7 +245,7 @@ def _cone_step(u: Any, du: Any, alpha: float) -> float:
     return alpha
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _cone_interior(u: Any, floor: float) -> None:
     """Move ``u`` along the cone's axis until ``u_0 - ||u_1|| >= floor``."""
     nrm = 0.0
@@ -256,17 +259,14 @@ def _cone_interior(u: Any, floor: float) -> None:
             u[i] = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _nt_scaling(sc: Any, lam: Any, W: Any, Winv: Any, nu: Any) -> None:
     """Nesterov-Todd scaling of the pair: ``W`` and ``W^{-1}`` (kc, kc) with
     ``nu = W lam = W^{-1} sc`` (ECOS's formulas)."""
     kc = sc.shape[0]
     sn = np.sqrt(_cone_det(sc))
     ln = np.sqrt(_cone_det(lam))
-    dot = 0.0
-    for i in range(kc):
-        dot += sc[i] * lam[i]
-    gamma = np.sqrt(0.5 * (1.0 + dot / (sn * ln)))
+    gamma = np.sqrt(0.5 * (1.0 + _cone_dot(sc, lam) / (sn * ln)))
     eta = np.sqrt(sn / ln)
     w0 = (sc[0] / sn + lam[0] / ln) / (2.0 * gamma)
     for i in range(kc):
@@ -292,7 +292,7 @@ def _nt_scaling(sc: Any, lam: Any, W: Any, Winv: Any, nu: Any) -> None:
         nu[i] = acc
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _jordan(u: Any, v: Any, out: Any) -> None:
     """``out = u o v = (u^T v, u_0 v_1 + v_0 u_1)``."""
     out[0] = _cone_dot(u, v)
@@ -300,7 +300,7 @@ def _jordan(u: Any, v: Any, out: Any) -> None:
         out[i] = u[0] * v[i] + v[0] * u[i]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _arrow_solve(nu: Any, r: Any, out: Any) -> None:
     """``out`` with ``nu o out = r`` (``nu`` in the cone's interior)."""
     kc = nu.shape[0]
@@ -313,7 +313,7 @@ def _arrow_solve(nu: Any, r: Any, out: Any) -> None:
         out[i] = (r[i] - d0 * nu[i]) / nu[0]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _matvec(Mt: Any, v: Any, out: Any) -> None:
     for i in range(out.shape[0]):
         acc = 0.0
@@ -322,7 +322,7 @@ def _matvec(Mt: Any, v: Any, out: Any) -> None:
         out[i] = acc
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _side_step(d_t: float, rc: float, t: float, z: float,
                alpha: float) -> tuple[float, float, float]:
     """One side of a row: the slack's step ``d_t``, the multiplier's ``(rc - z d_t) / t``, and
@@ -335,7 +335,7 @@ def _side_step(d_t: float, rc: float, t: float, z: float,
     return d_t, d_z, alpha
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _warm_pair(t: float, z: float, t_floor: float, z_floor: float,
                mu_floor: float) -> tuple[float, float]:
     """A warm start's slack and multiplier: at least ``t_floor`` and ``z_floor``, and with
@@ -356,7 +356,7 @@ def _warm_pair(t: float, z: float, t_floor: float, z_floor: float,
     return t, z
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: Any,
               max_iter: int, eps: float, delta: float, t0: float, z0: float,
               soc_on: bool, soc_c: Any, soc_alpha: float, warm: bool, y_warm: Any,
@@ -387,10 +387,10 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
     (like ``pair_pos``) are scratch.
     Returns ``(status, iterations)``, ``status`` one of :data:`SOLVED`, :data:`MAX_ITER`,
     :data:`NUMERICAL`, :data:`BAD_DATA`, :data:`INFEASIBLE`, :data:`STALLED` (see
-    :data:`STALL_MU`: a QP infeasible by about its tolerance ends there). With ``eps_inf > 0`` the
-    iteration stops as primal infeasible when the rows' multipliers ``y`` have become a
-    certificate of it (the linear rows alone: a certificate of theirs proves the whole QP
-    infeasible): ``||A^T y||_inf <= eps_inf ||y||_inf`` and
+    :data:`STALL_MU`: a QP whose rows are infeasible by about its tolerance ends there). With
+    ``eps_inf > 0`` the iteration stops as primal infeasible when the rows' multipliers ``y``
+    have become a certificate of it (the linear rows alone: a certificate of theirs proves
+    the whole QP infeasible): ``||A^T y||_inf <= eps_inf ||y||_inf`` and
     ``s(y) + ||A^T y||_inf ||x||_1 < -eps_inf ||y||_inf``, with the bounds' support
     ``s(y) = u^T max(y, 0) + l^T min(y, 0)``. Any feasible ``z`` has
     ``s(y) >= y^T A z >= -||A^T y||_inf ||z||_1``, so no feasible point as small as the iterate
@@ -560,6 +560,9 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
         if not (res_d == res_d and res_p == res_p and mu == mu):
             status = NUMERICAL
             break
+        if soc_on and not (_cone_det(sc) > 0.0 and _cone_det(lam) > 0.0):
+            status = NUMERICAL  # the cone's pair on its boundary (rounding): no scaling
+            break
         p_tol = eps * (1.0 + max(b_norm, ax_norm))
         if res_d <= eps * (1.0 + q_norm) and res_p <= p_tol and mu <= eps:
             status = SOLVED
@@ -571,6 +574,8 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
             if stall >= STALL_ITERS:
                 status = STALLED
                 break
+        else:
+            stall = 0
         res_p_last = res_p
         if eps_inf > 0.0 and it > 0:
             y_norm = 0.0
@@ -752,7 +757,7 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
 
 # -- set-up (symbolic) kernels -----------------------------------------------------------------
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _fill(i: int, N: int, adj: Any, alive: Any, nb: Any) -> int:
     """The edges eliminating node ``i`` would add (its remaining neighbours made a clique)."""
     k = 0
@@ -768,7 +773,7 @@ def _fill(i: int, N: int, adj: Any, alive: Any, nb: Any) -> int:
     return fill
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def minimum_degree_order(N: int, I: Any, J: Any, order: Any) -> None:
     """Elimination order of the graph with edges ``(I[e], J[e])`` by minimum degree, the ties
     (and the nodes of one degree more) broken by the least fill.
@@ -831,7 +836,7 @@ def minimum_degree_order(N: int, I: Any, J: Any, order: Any) -> None:
                     stale[u] = True
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def row_pair_count(row_ptr: Any, is_eq: Any) -> int:
     """How many entries ``(x, y)``, ``y <= x``, the products ``a_r a_r^T`` of the inequality
     rows have in all."""
@@ -843,7 +848,7 @@ def row_pair_count(row_ptr: Any, is_eq: Any) -> int:
     return total
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def row_pairs(row_ptr: Any, by_row: Any, is_eq: Any, pair_row: Any, pair_a: Any,
               pair_b: Any) -> None:
     """The entries of :func:`row_pair_count`: row, and the two entries' positions in the CSC

@@ -214,6 +214,47 @@ def test_the_terminal_cone_is_solved_exactly_as_clarabels_second_order_cone(seed
     assert np.max(np.abs(x_warm - x_cold)) < 1e-4 * (1 + np.abs(x_cold).max())
 
 
+def solve_with_cone(P, q, A, lo, hi, eq, cols, s_col, L, c, alpha, eps=1e-8):
+    """The kernel's cold solve with the terminal cone: ``(status, iterations, x)``."""
+    s = KktStructure(P, A, eq, ellipsoid=(cols, s_col, L))
+    x, y = np.zeros(P.shape[0]), np.zeros(A.shape[0])
+    status, it = s.kernel()(P.data, A.data, q, np.maximum(lo, -1e30), np.minimum(hi, 1e30), x,
+                            y, 80, eps, 1e-9, 1.0, 10.0, True, c, alpha, False,
+                            np.zeros(A.shape[0]), IPM_DEFAULTS["warm_slack_floor"],
+                            IPM_DEFAULTS["warm_dual_floor"], IPM_DEFAULTS["warm_mu"],
+                            np.zeros(cols.size + 1), IPM_DEFAULTS["eps_infeasible"])
+    return status, it, x
+
+
+def test_mehrotras_corrector_keeps_the_cone_qps_within_twenty_iterations():
+    """Predictor-corrector convergence: every cold solve of 24 random QPs with the cone
+    (``ellipsoid_qp``, with and without the slack) within 20 iterations (9-15 here). Without
+    the cone's second-order term in the corrector one of them took 37, and all together more
+    than twice as many."""
+    counts = []
+    for slack in (True, False):
+        for seed in range(12):
+            qp = ellipsoid_qp(np.random.default_rng(40 + seed), slack=slack)
+            status, it, _ = solve_with_cone(*qp)
+            assert status == kern.SOLVED
+            counts.append(it)
+    assert max(counts) <= 20
+
+
+@pytest.mark.parametrize("excess", [1.0001018775092225, 1.001, 1.1])
+def test_a_cone_out_of_reach_ends_in_a_status_not_an_exception(excess):
+    """``x0 = excess`` against the cone ``|x0| <= 1`` (no slack): infeasible. Rounding puts the
+    cone's pair on its boundary; the solve reports a status (here a non-finite iterate, the
+    cone's determinant zero) where a division by zero used to raise out of the kernel."""
+    P = sp.csc_matrix(np.eye(2))
+    A = sp.csc_matrix(np.eye(2))
+    status, _, _ = solve_with_cone(P, np.array([-0.9083487, -0.36525913]), A,
+                                   np.array([excess, -1.0]), np.array([excess, 1.0]),
+                                   np.array([True, False]), np.array([0]), -1, np.eye(1),
+                                   np.zeros(1), 1.0, eps=1e-6)
+    assert status in (kern.NUMERICAL, kern.STALLED, kern.MAX_ITER, kern.INFEASIBLE)
+
+
 @pytest.mark.parametrize("seed", range(4))
 def test_a_warm_start_reaches_the_same_optimum_in_fewer_iterations(seed):
     """Warm from the solution of a nearby QP (its cost moved by 2 %), the interior point finds
