@@ -176,7 +176,7 @@ class KktStructure:
         k_soc = self.soc_cols.size
         kc = k_soc + 1 if k_soc else 0  # the cone's dimension
         #: the cone's slack, multiplier and their work vectors; its scaling's matrices
-        self.soc_work, self.soc_H = np.zeros((13, kc)), np.zeros((4, kc, kc))
+        self.soc_work, self.soc_H = np.zeros((14, kc)), np.zeros((4, kc, kc))
         self.soc_Lt = (np.zeros((0, 0)) if ellipsoid is None
                        else np.ascontiguousarray(np.asarray(ellipsoid[2], dtype=float).T))
 

@@ -315,6 +315,7 @@ def _arrow_solve(nu: Any, r: Any, out: Any) -> None:
 
 @njit(cache=True, error_model="numpy")
 def _matvec(Mt: Any, v: Any, out: Any) -> None:
+    """``out = Mt v`` (a small dense matrix)."""
     for i in range(out.shape[0]):
         acc = 0.0
         for j in range(v.shape[0]):
@@ -406,7 +407,7 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
     point ``W`` (:func:`_nt_scaling`), so that every constraint of the QP is linear in the
     Newton system and its residuals fall by ``1 - alpha`` at a step ``alpha``; ``K`` gets
     ``M^T W^{-2} M`` on the block of ``soc_cols`` and ``soc_s``, whose positions in ``Kx``
-    are ``soc_pos`` (kc, kc). ``soc_work`` (13, kc) and ``soc_H`` (4, kc, kc) are scratch.
+    are ``soc_pos`` (kc, kc). ``soc_work`` (14, kc) and ``soc_H`` (4, kc, kc) are scratch.
     """
     m = l.shape[0]
     N = n + ne
@@ -456,6 +457,7 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
                                soc_work[4])
     nu, rcv, dvec, vcone = soc_work[5], soc_work[6], soc_work[7], soc_work[8]
     ws_a, wl_a, ctmp, mt = soc_work[9], soc_work[10], soc_work[11], soc_work[12, :k_soc]
+    h_rpv = soc_work[13]  # W^{-2} rpv: the same in the predictor and the corrector
     Wc, Wci, Hc, LtH = soc_H[0], soc_H[1], soc_H[2], soc_H[3]
     if soc_on:
         # the cone's slack at x and its multiplier, both strictly inside the cone
@@ -636,6 +638,7 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
                     Kx[soc_pos[a, k_soc]] += LtH[a, 0]
             if soc_s >= 0:
                 Kx[soc_pos[k_soc, k_soc]] += Hc[0, 0]
+            _matvec(Hc, rpv, h_rpv)
         for k in range(N):
             b[k] = 0.0
         factor(N, Kp, Ki, Kx, Lp, Li, Lx, D, Dinv, rp, rc, rpos, sign, PIVOT_EPS, b)
@@ -678,9 +681,8 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
                 _arrow_solve(nu, rcv, dvec)
                 # b += M^T (W^{-1} d - W^{-2} rpv)
                 _matvec(Wci, dvec, vcone)
-                _matvec(Hc, rpv, ctmp)
                 for i in range(kc):
-                    vcone[i] -= ctmp[i]
+                    vcone[i] -= h_rpv[i]
                 _cone_MT(vcone, soc_Lt, mt)
                 for a in range(k_soc):
                     b[iperm[soc_cols[a]]] += mt[a]
