@@ -139,6 +139,7 @@ class KktStructure:
     Li: np.ndarray
     rp: np.ndarray
     rc: np.ndarray
+    rstart: np.ndarray
     rpos: np.ndarray
     P_indptr: np.ndarray
     P_indices: np.ndarray
@@ -185,8 +186,8 @@ class KktStructure:
         return BoundKernel(kern.ipm_solve, self.n, self.ne, self.P_indptr, self.P_indices,
                            self.A_indptr, self.A_indices, self.is_eq, self.eq_index, self.Kp,
                            self.Ki, self.Kx, self.Kx0, self.pair_val, self.Lp, self.Li,
-                           self.Lx, self.D, self.Dinv,
-                           self.rp, self.rc, self.rpos, self.sign, self.iperm, self.P_pos,
+                           self.Lx, self.D, self.Dinv, self.rp, self.rc, self.rstart,
+                           self.rpos, self.sign, self.iperm, self.P_pos,
                            self.E_pos, self.pair_row, self.pair_a, self.pair_b, self.pair_pos,
                            self.diag_pos, self.Vm, self.Vn, self.Ve, self.b, self.hu, self.hl,
                            self.soc_cols, self.soc_s, self.soc_Lt, self.soc_pos, self.soc_work,
@@ -272,17 +273,24 @@ def _symbolic(P: sp.csc_matrix, A: sp.csc_matrix, eq: np.ndarray, soc_cols: np.n
     by_k = np.lexsort((col_of, Li))
     rp = np.zeros(N + 1, dtype=np.int64)
     rp[1:] = np.cumsum(row_count)
-    return {"n": n, "m": m, "ne": ne, "eq_index": eq_index, "is_eq": is_eq.copy(),
-            "iperm": iperm, "Kp": Kp, "Ki": Ki, "P_pos": position(P.indices, P_cols),
-            "E_pos": E_pos, "pair_row": pair_row, "pair_a": pair_a, "pair_b": pair_b,
-            "pair_pos": position(A_cols[pair_a], A_cols[pair_b]),
-            "diag_pos": np.searchsorted(keys, diag * N + diag).astype(np.int64),
-            "soc_cols": np.ascontiguousarray(soc_cols, dtype=np.int64), "soc_s": int(soc_s),
-            "soc_pos": soc_pos, "sign": sign, "Lp": Lp, "Li": Li, "rp": rp,
-            "rc": col_of[by_k].astype(np.int64), "rpos": by_k.astype(np.int64),
-            "nnz_L": int(Li.size), "P_indptr": P.indptr.astype(np.int64),
-            "P_indices": P.indices.astype(np.int64), "A_indptr": A.indptr.astype(np.int64),
-            "A_indices": A.indices.astype(np.int64)}
+    rc = col_of[by_k]
+    index = {"eq_index": eq_index, "iperm": iperm, "Kp": Kp, "Ki": Ki,
+             "P_pos": position(P.indices, P_cols), "pair_row": pair_row, "pair_a": pair_a,
+             "pair_b": pair_b, "pair_pos": position(A_cols[pair_a], A_cols[pair_b]),
+             "diag_pos": np.searchsorted(keys, diag * N + diag), "soc_cols": soc_cols,
+             "soc_pos": soc_pos, "Lp": Lp, "Li": Li, "rp": rp, "rc": rc, "rstart": Lp[rc],
+             "rpos": by_k, "P_indptr": P.indptr, "P_indices": P.indices, "A_indptr": A.indptr,
+             "A_indices": A.indices}
+    # unsigned for the numeric kernels (kern.INDEX); E_pos keeps its -1 (no position)
+    largest = max(N + 1, Li.size, keys.size, A.nnz + 1, P.nnz + 1)
+    if largest > np.iinfo(kern.INDEX).max:
+        raise ConfigError(f"KKT: {largest} entries, expected at most "
+                          f"{np.iinfo(kern.INDEX).max} (kern.INDEX)")
+    out: dict[str, Any] = {name: np.ascontiguousarray(a, dtype=kern.INDEX)
+                           for name, a in index.items()}
+    out.update({"n": n, "m": m, "ne": ne, "is_eq": is_eq.copy(), "E_pos": E_pos,
+                "soc_s": int(soc_s), "sign": sign, "nnz_L": int(Li.size)})
+    return out
 
 
 def equality_rows(problem: QPProblem) -> np.ndarray:

@@ -40,6 +40,11 @@ STALL_MU, STALL_DROP, STALL_ITERS = 1e-2, 0.1, 3
 #: replaced by ``PIVOT_DELTA`` with its block's sign (Clarabel's defaults).
 PIVOT_EPS, PIVOT_DELTA = 1e-13, 2e-7
 
+#: dtype of the index arrays the numeric kernels read (positions, rows, columns, the
+#: permutation): unsigned, so that numba indexes with them without testing for a negative
+#: index (a test in every inner loop of the factorization and the solves otherwise).
+INDEX = np.uint32
+
 
 @njit(cache=True, error_model="numpy")
 def etree(N: int, Kp: Any, Ki: Any, parent: Any, Lnz: Any, work: Any) -> None:
@@ -91,15 +96,18 @@ def row_patterns(N: int, Kp: Any, Ki: Any, parent: Any, Lp: Any, Li: Any, rp_cou
 
 
 @njit(cache=True, error_model="numpy")
-def factor(N: int, Kp: Any, Ki: Any, Kx: Any, Lp: Any, Li: Any, Lx: Any, D: Any, Dinv: Any,
-           rp: Any, rc: Any, rpos: Any, sign: Any, delta: float, y: Any) -> int:
+def factor(N: int, Kp: Any, Ki: Any, Kx: Any, Li: Any, Lx: Any, D: Any, Dinv: Any,
+           rp: Any, rc: Any, rstart: Any, rpos: Any, sign: Any, delta: float, y: Any) -> int:
     """Numeric LDL^T of the upper-triangular CSC ``(Kp, Ki, Kx)`` on the fixed pattern.
 
     Row ``k`` of ``L`` has the columns ``rc[rp[k]:rp[k+1]]`` (increasing) stored at
-    ``rpos[...]`` of ``Lx``. A pivot of the wrong sign for its block (``sign``: +1 for a
-    variable, -1 for an equality's multiplier), or smaller than ``delta``, is replaced by
-    ``sign * PIVOT_DELTA`` (dynamic regularization, Clarabel's defaults). Returns the number of
-    pivots replaced.
+    ``rpos[...]`` of ``Lx``; the entries of column ``rc[t]`` above row ``k`` are
+    ``Lx[rstart[t]:rpos[t]]`` (``rstart[t] = Lp[rc[t]]``, one indirection less in the inner
+    loop). A pivot of the wrong sign for its block (``sign``: +1 for a variable, -1 for an
+    equality's multiplier), or smaller than ``delta``, is replaced by ``sign * PIVOT_DELTA``
+    (dynamic regularization, Clarabel's defaults). Returns the number of pivots replaced.
+    The index arrays are unsigned (:data:`INDEX`), which spares every indexed load and store
+    numba's test for a negative index.
     """
     replaced = 0
     for k in range(N):
@@ -115,7 +123,7 @@ def factor(N: int, Kp: Any, Ki: Any, Kx: Any, Lp: Any, Li: Any, Lx: Any, D: Any,
             yc = y[c]
             y[c] = 0.0
             pt = rpos[t]
-            for j in range(Lp[c], pt):
+            for j in range(rstart[t], pt):
                 y[Li[j]] -= Lx[j] * yc
             lv = yc * Dinv[c]
             Lx[pt] = lv
@@ -365,7 +373,8 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
               n: int, ne: int, P_indptr: Any, P_indices: Any, A_indptr: Any, A_indices: Any,
               is_eq: Any, eq_index: Any, Kp: Any, Ki: Any, Kx: Any, Kx0: Any, pair_val: Any,
               Lp: Any, Li: Any, Lx: Any,
-              D: Any, Dinv: Any, rp: Any, rc: Any, rpos: Any, sign: Any, iperm: Any,
+              D: Any, Dinv: Any, rp: Any, rc: Any, rstart: Any, rpos: Any, sign: Any,
+              iperm: Any,
               P_pos: Any, E_pos: Any, pair_row: Any, pair_a: Any, pair_b: Any, pair_pos: Any,
               diag_pos: Any, Vm: Any, Vn: Any, Ve: Any, b: Any, hu: Any, hl: Any,
               soc_cols: Any, soc_s: int, soc_Lt: Any, soc_pos: Any, soc_work: Any,
@@ -641,7 +650,7 @@ def ipm_solve(P_data: Any, A_data: Any, q: Any, l: Any, u: Any, x: Any, y_out: A
             _matvec(Hc, rpv, h_rpv)
         for k in range(N):
             b[k] = 0.0
-        factor(N, Kp, Ki, Kx, Lp, Li, Lx, D, Dinv, rp, rc, rpos, sign, PIVOT_EPS, b)
+        factor(N, Kp, Ki, Kx, Li, Lx, D, Dinv, rp, rc, rstart, rpos, sign, PIVOT_EPS, b)
         # predictor (sigma = 0), then the corrector with Mehrotra's centring and second order
         sigma_mu = 0.0
         alpha = 1.0

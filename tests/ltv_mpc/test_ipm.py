@@ -395,6 +395,45 @@ def test_the_interior_point_reports_an_infeasible_mpc_qp_in_few_iterations(quad_
     assert plan.status is SolveStatus.PRIMAL_INFEASIBLE and plan.iterations > 100
 
 
+def test_the_factor_on_the_fixed_pattern_is_the_kkt_matrix(quad_setup):
+    """``factor`` on the structure's pattern (row patterns, ``rstart``, unsigned indices)
+    gives ``L D L^T = K`` for a quasi-definite ``K`` of that pattern, and ``ldl_solve`` its
+    inverse; on the random QP's pattern and on the MPC's."""
+    rng = np.random.default_rng(4)
+    P, _, A, _, _, eq = random_qp(rng, n=40, m_eq=12, m_in=40)
+    for s in (KktStructure(P, A, eq), mpc(quad_setup, "osqp_ipm").backend._ipm.structure):
+        N = s.n + s.ne
+        rows = s.Ki.astype(np.int64)
+        cols = np.repeat(np.arange(N), np.diff(s.Kp.astype(np.int64)))
+        vals = rng.standard_normal(rows.size)
+        diag = rows == cols
+        # quasi-definite, by diagonal dominance: the variables' block positive definite, the
+        # multipliers' negative definite
+        off = np.abs(np.where(diag, 0.0, vals))
+        dominance = np.bincount(rows, off, N) + np.bincount(cols, off, N)
+        vals[diag] = s.sign[rows[diag]] * (1.0 + dominance[rows[diag]])
+        Kx = np.ascontiguousarray(vals)
+        Lx, D, Dinv, y = np.zeros(s.Li.size), np.zeros(N), np.zeros(N), np.zeros(N)
+        replaced = kern.factor(N, s.Kp, s.Ki, Kx, s.Li, Lx, D, Dinv, s.rp, s.rc, s.rstart,
+                               s.rpos, s.sign, kern.PIVOT_EPS, y)
+        upper = sp.csc_matrix((vals, (rows, cols)), shape=(N, N)).toarray()
+        K = upper + np.triu(upper, 1).T
+        L = np.eye(N)
+        L[s.Li.astype(np.int64), np.repeat(np.arange(N), np.diff(s.Lp.astype(np.int64)))] = Lx
+        assert replaced == 0 and np.all(D * s.sign > 0)
+        assert np.allclose(L @ np.diag(D) @ L.T, K, rtol=0, atol=1e-9 * np.abs(K).max())
+        b = rng.standard_normal(N)
+        x = b.copy()
+        kern.ldl_solve(N, s.Lp, s.Li, Lx, Dinv, x)
+        assert np.allclose(K @ x, b, rtol=0, atol=1e-8 * np.abs(b).max() * np.abs(K).max())
+        # every index array the numeric kernels read is unsigned (kern.INDEX), E_pos aside
+        # (its -1 marks an entry with no position)
+        index = {name: a for name, a in vars(s).items()
+                 if isinstance(a, np.ndarray) and a.dtype.kind in "iu" and name != "E_pos"}
+        assert index and all(a.dtype == kern.INDEX for a in index.values()), {
+            name: a.dtype for name, a in index.items()}
+
+
 def test_minimum_degree_orders_every_node_once_and_keeps_the_factor_sparse(quad_setup):
     rng = np.random.default_rng(1)
     P, _, A, _, _, eq = random_qp(rng, n=60, m_eq=20, m_in=60)
