@@ -62,7 +62,7 @@ from ltv_mpc.qp.fused import (
     tangent_cut_into,
     terminal_check,
 )
-from ltv_mpc.qp.layout import build_layout
+from ltv_mpc.qp.layout import IntArray, build_layout
 from ltv_mpc.solvers.base import Backend, SolveResult, SolveStatus
 from ltv_mpc.solvers.budget import BudgetedBackend
 from ltv_mpc.solvers.registry import DEFAULT_SOLVER, backend_info, make_backend
@@ -510,7 +510,8 @@ class MPC:
 
         A finite override of a component the model leaves unbounded needs rows the pattern
         does not have: the pattern is built again once with rows for it (infinite bounds
-        whenever it is not overridden), then kept.
+        whenever it is not overridden), then kept. The soft QP's controller gets its rows at
+        the same step, so that the later step whose hard QP fails does not build them.
         """
         if x_lower is None and x_upper is None and not self._extra_boxed:
             return
@@ -521,14 +522,20 @@ class MPC:
         hi = np.where(np.isnan(hi), m.x_upper, hi)
         if np.any(lo > hi):
             raise bad_value("x_lower", lo.tolist(), "bounds at most x_upper")
-        boxed = set(self.layout.xbox_index.tolist())
-        need = {int(i) for i in np.flatnonzero(np.isfinite(lo) | np.isfinite(hi))} - boxed
+        self._box_rows(np.flatnonzero(np.isfinite(lo) | np.isfinite(hi)))
+        if self._soft is not None:
+            self._soft._box_rows(np.asarray(sorted(self._extra_boxed), dtype=np.int64))
+        self._write_state_boxes(lo, hi)
+
+    def _box_rows(self, states: IntArray) -> None:
+        """State-box rows for ``states`` (indices into x): the pattern is built again, keeping
+        the memory, if some of them have none."""
+        need = {int(i) for i in states} - set(self.layout.xbox_index.tolist())
         if need:
             inputs, nominal = self.memory.inputs, self.memory.nominal_terminal
             self._extra_boxed = self._extra_boxed | need
             self._build(self.backend)
             self.forget(inputs=inputs, nominal_terminal=nominal)
-        self._write_state_boxes(lo, hi)
 
     def _write_state_boxes(self, lo: FloatArray, hi: FloatArray) -> None:
         """The state-box rows of stages 1..N; the added rows' free sides at +-_FREE_BOUND (a

@@ -187,6 +187,28 @@ def test_a_height_floor_below_the_vehicle_gives_a_soft_climb():
     assert back > 0 and min(heights[back:]) >= 1.0 - TOLERANCE
 
 
+def test_the_soft_controller_gets_an_overrides_rows_at_the_same_step():
+    """A floor on the height, which the quadcopter's model leaves unbounded, builds rows into
+    the hard QP's pattern at its first step and into the soft QP's at that same step, so the
+    later step whose hard QP fails (the measured vz beyond its bound) builds nothing."""
+    mpc = _controller("quad")
+    assert not np.isfinite(mpc.model.x_lower[2])
+    floor = np.full(9, np.nan)
+    floor[2] = 1.0
+    x = np.zeros(9)
+    x[2] = 10.0
+    assert not mpc.solve(x, [0.0, 0.0, 0.0], x_lower=floor).fallback  # the cold start
+    soft = mpc._soft
+    assert 2 in mpc.layout.xbox_index and 2 in soft.layout.xbox_index
+    layout = soft.layout
+    x[5] = -5.0  # beyond |vz| <= 4: the soft QP's step
+    plan = mpc.solve(x, [0.0, 0.0, 0.0], x_lower=floor)
+    assert plan.soft and not plan.fallback
+    assert soft.layout is layout  # not built again at the soft QP's step
+    j = int(np.flatnonzero(layout.xbox_index == 2)[0])
+    np.testing.assert_array_equal(soft.problem.l[layout.rows_xbox[:, j]], 1.0)  # its floor
+
+
 def test_the_soft_step_keeps_to_the_time_budget():
     """With ``time_budget_ms`` the soft step gets only what is left of the step's budget: none
     left, the step falls back with ``time_limit`` like a hard one."""
