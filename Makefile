@@ -77,10 +77,13 @@ far-starts: $(STAMP)
 	$(BIN)/python -m benchmarks.far_starts --json docs/results/far-starts.json
 	$(BIN)/python -m benchmarks.far_starts --render docs/results/far-starts.json docs/tuning.md
 
+# The hybrid's previous start: its first hold after two handovers, as every later one.
+FIRST_HOLD_AFTER_2 = '{"name":"osqp_ipm, first hold after 2 handovers","solver":"osqp_ipm","settings":{"ipm_hold_after_setup":2}}'
 # Issue 16's tail: the quadcopter's steps in `wind` under the candidates, side by side, into
 # docs/results/tail.json, rendered into docs/tuning.md ("Cutting the tail"; -doc: render only).
 TAIL_CANDIDATES = '{"name":"osqp (the previous default)","solver":"osqp"}' \
 	'{"name":"osqp_ipm (default)","solver":"osqp_ipm"}' '{"name":"ipm","solver":"ipm"}' \
+	$(FIRST_HOLD_AFTER_2) \
 	'{"name":"ipm, cold start","solver":"ipm","settings":{"warm_start":false}}' \
 	'{"name":"osqp_ipm, no hold","solver":"osqp_ipm","settings":{"ipm_hold":0}}' \
 	'{"name":"osqp_ipm, hold 2 doubling to 32","solver":"osqp_ipm","settings":{"ipm_hold":2,"ipm_hold_max":32}}' \
@@ -90,6 +93,7 @@ TAIL_CANDIDATES = '{"name":"osqp (the previous default)","solver":"osqp"}' \
 	'{"name":"osqp, eps_rel=1e-2","solver":"osqp","settings":{"eps_rel":1e-2}}'
 TAIL_BOAT_CANDIDATES = '{"name":"osqp (the previous default)","solver":"osqp"}' \
 	'{"name":"osqp_ipm (default)","solver":"osqp_ipm"}' '{"name":"ipm","solver":"ipm"}' \
+	$(FIRST_HOLD_AFTER_2) \
 	'{"name":"osqp_ipm, hold 2 doubling to 32","solver":"osqp_ipm","settings":{"ipm_hold":2,"ipm_hold_max":32}}' \
 	'{"name":"osqp_ipm, hold 4 without doubling","solver":"osqp_ipm","settings":{"ipm_hold":4,"ipm_hold_max":4}}'
 tail-record: $(STAMP)
@@ -103,7 +107,7 @@ tail-doc: $(STAMP)
 
 # The landers' step times over the campaign's gusts, backend against backend (long: 94 runs x 3).
 campaign-tail-record: $(STAMP)
-	OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 $(BIN)/python -m benchmarks.campaign_tail --runs 200 --json docs/results/campaign-tail.json
+	OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 $(BIN)/python -m benchmarks.campaign_tail --runs 200 --candidate $(FIRST_HOLD_AFTER_2) --json docs/results/campaign-tail.json
 	$(BIN)/python -m benchmarks.campaign_tail --render docs/results/campaign-tail.json docs/tuning.md
 
 campaign-tail-doc: $(STAMP)

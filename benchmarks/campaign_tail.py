@@ -12,8 +12,12 @@ cold start, left out), and whether it landed and after how many theta updates.
 Usage::
 
     python -m benchmarks.campaign_tail [--runs 100] [--seed 0] [--backends osqp,ipm,osqp_ipm]
-                                       [--json FILE]
+                                       [--candidate JSON ...] [--json FILE]
     python -m benchmarks.campaign_tail --render JSON PAGE
+
+A ``--candidate`` is a backend with settings, a JSON object ``{"name": ..., "solver": ...,
+"settings": {...}}`` (the settings go to every agent's backend, over the vehicle's); it runs
+after the ``--backends``, interleaved with them like them.
 
 It prints, per backend, the median over the runs of each statistic, the share of runs whose
 worst step is within 2.5 ms and whose p99 is within 1.5 ms (issue 16's targets; one run is
@@ -40,11 +44,13 @@ MAX_MS, P99_MS = 2.5, 1.5
 BEGIN, END = "<!-- campaign-tail:begin -->", "<!-- campaign-tail:end -->"
 
 
-def run_once(scenario: Any, backend: str) -> dict[str, Any]:
-    """One run of ``scenario`` on ``backend``: the landers' step statistics and outcome."""
+def run_once(scenario: Any, backend: str,
+             settings: dict[str, Any] | None = None) -> dict[str, Any]:
+    """One run of ``scenario`` on ``backend`` (with these backend ``settings``): the landers'
+    step statistics and outcome."""
     from sim.runner import run_scenario
 
-    result = run_scenario(scenario, solver=backend)
+    result = run_scenario(scenario, solver=backend, solver_settings=settings or None)
     landers = [i for i, a in enumerate(result.log.agents)
                if scenario.agents[i].model().role == "lander"]
     out = []
@@ -55,6 +61,26 @@ def run_once(scenario: Any, backend: str) -> dict[str, Any]:
     s = result.summary
     return {"landers": out, "landed": bool(s["landed"]), "theta_updates": s["theta_updates"],
             "fallback_steps": s["fallback_steps"]}
+
+
+def candidate(text: str, backends: list[str]) -> tuple[str, str, dict[str, Any]]:
+    """``(name, solver, settings)`` of one ``--candidate``; ``ValueError`` with the reason."""
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"got {text!r}, not JSON ({exc})") from None
+    keys = ("name", "solver", "settings")
+    if not isinstance(value, dict) or set(value) - set(keys) or "solver" not in value:
+        raise ValueError(f"got {text!r}, expected a JSON object with keys among "
+                         f"{', '.join(keys)}, the solver given")
+    name, solver = str(value.get("name") or text), value["solver"]
+    settings = value.get("settings") or {}
+    if solver not in backends:
+        raise ValueError(f"solver: got {solver!r}, expected an installed backend among "
+                         f"{', '.join(backends)}")
+    if not isinstance(settings, dict):
+        raise ValueError(f"settings: got {settings!r}, expected a JSON object")
+    return name, solver, settings
 
 
 def summarize(rows: list[dict[str, Any]], backend: str) -> dict[str, Any]:
@@ -123,6 +149,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0, help="campaign seed (default 0)")
     p.add_argument("--backends", default="osqp,ipm,osqp_ipm",
                    help="comma-separated (default osqp,ipm,osqp_ipm)")
+    p.add_argument("--candidate", action="append", default=[], metavar="JSON",
+                   help='a backend with settings: {"name": ..., "solver": ..., "settings": '
+                        '{...}} (repeatable)')
     p.add_argument("--json", type=Path, help="save the rows and the summaries here")
     p.add_argument("--render", nargs=2, type=Path, metavar=("JSON", "PAGE"),
                    help="render a saved JSON into the page's marked block and stop")
@@ -143,6 +172,15 @@ def main(argv: list[str] | None = None) -> int:
     if unknown or not backends:
         return _fail(f"--backends: got {args.backends!r}, expected installed backends among "
                      f"{', '.join(available_backends())}")
+    runs: list[tuple[str, str, dict[str, Any]]] = [(b, b, {}) for b in backends]
+    for text in args.candidate:
+        try:
+            runs.append(candidate(text, list(available_backends())))
+        except ValueError as exc:
+            return _fail(f"--candidate: {exc}")
+    names = [r[0] for r in runs]
+    if len(set(names)) < len(names):
+        return _fail(f"--candidate: got the names {names}, expected each name once")
     problem = None if args.json is None else writable(args.json)
     if problem is not None:
         return _fail(f"--json: {problem}")
@@ -155,12 +193,13 @@ def main(argv: list[str] | None = None) -> int:
     rows: list[dict[str, Any]] = []
     with pinned_threads(1):
         for _, scenario in kept[:1]:  # compile and fill the caches before any timing
-            for b in backends:
-                run_once(scenario, b)
+            for _, b, settings in runs:
+                run_once(scenario, b, settings)
         for j, (k, scenario) in enumerate(kept):
-            order = backends if j % 2 == 0 else backends[::-1]
-            rows.append({"run": k, **{b: run_once(scenario, b) for b in order}})
-    summaries = [summarize(rows, b) for b in backends]
+            order = runs if j % 2 == 0 else runs[::-1]
+            rows.append({"run": k, **{name: run_once(scenario, b, settings)
+                                      for name, b, settings in order}})
+    summaries = [summarize(rows, name) for name in names]
     for sm in summaries:
         m = sm["median_of"]
         print(f"{sm['backend']:10s} {sm['runs']} runs ({sm['landers']} landers): medians over "
@@ -172,7 +211,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.json is not None:
         command = "python -m benchmarks.campaign_tail " + " ".join(
             ["--runs", str(args.runs), "--seed", str(args.seed), "--backends",
-             ",".join(backends)])
+             ",".join(backends)] + [f"--candidate '{text}'" for text in args.candidate])
         args.json.write_text(json.dumps({"command": command, "seed": args.seed,
                                          "drawn": args.runs, "load_average": _load(),
                                          "summaries": summaries, "rows": rows}, indent=1)

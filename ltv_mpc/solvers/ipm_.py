@@ -10,7 +10,9 @@
 ``osqp_ipm`` (the default)
     OSQP with an iteration budget (``admm_budget``); a QP that OSQP does not solve within it is
     solved by the interior point, warm from OSQP's iterate. After ``ipm_hold_after`` such
-    handovers in a row it goes straight to the interior point for ``ipm_hold`` solves, then
+    handovers in a row (``ipm_hold_after_setup`` on a new workspace, before its first hold and
+    before OSQP has solved a QP: its first solves, after the cold start, are mostly handovers)
+    it goes straight to the interior point for ``ipm_hold`` solves, then
     lets OSQP try again (a probe); after a probe OSQP fails it holds again, twice as long up to
     ``ipm_hold_max``; a QP OSQP solves ends the hold. The easy steps keep OSQP's warm-started
     speed; the hard ones (theta moving, many inputs saturating, a gust) cost one interior-point
@@ -58,10 +60,12 @@ IPM_DEFAULTS: dict[str, Any] = {"eps": 1e-6, "max_iter": 80, "delta": 1e-9,
                                 "warm_dual_floor": 1e-5, "warm_mu": 1.0}
 
 #: The hybrid's own settings: OSQP's iteration budget before the interior point takes over;
-#: after ``ipm_hold_after`` handovers in a row, the solves that go straight to the interior
-#: point (``ipm_hold``; 0: never), doubled after each probe OSQP fails, up to ``ipm_hold_max``.
+#: after ``ipm_hold_after`` handovers in a row (``ipm_hold_after_setup`` on a new workspace,
+#: until its first hold or the first QP OSQP solves), the solves that go straight to the
+#: interior point (``ipm_hold``; 0: never), doubled after each probe OSQP fails, up to
+#: ``ipm_hold_max``.
 HYBRID_DEFAULTS: dict[str, Any] = {"admm_budget": 10, "ipm_hold": 3, "ipm_hold_after": 2,
-                                   "ipm_hold_max": 12}
+                                   "ipm_hold_after_setup": 1, "ipm_hold_max": 12}
 
 _STATUS = {kern.SOLVED: (SolveStatus.SOLVED, "solved"),
            kern.MAX_ITER: (SolveStatus.MAX_ITERATIONS, "maximum iterations reached"),
@@ -324,7 +328,7 @@ def _settings(given: Mapping[str, Any], defaults: Mapping[str, Any],
             raise bad_value(f"{field}['eps_infeasible']", v, "a finite number >= 0")
     if "warm_start" in out and not isinstance(out["warm_start"], bool):
         raise bad_value(f"{field}['warm_start']", out["warm_start"], "true or false")
-    for key in ("max_iter", "admm_budget", "ipm_hold_after"):
+    for key in ("max_iter", "admm_budget", "ipm_hold_after", "ipm_hold_after_setup"):
         if key not in out:
             continue
         v = out[key]
@@ -540,6 +544,8 @@ class HybridBackend(OsqpBackend):
         self._x_warm, self._y_warm = np.zeros(0), np.zeros(0)
         self._warm_given = False
         self._hold = self._hold_left = self._streak = 0
+        #: no hold yet and no QP OSQP solved since the set-up: ipm_hold_after_setup applies
+        self._fresh = True
         self._failed: tuple[int, str, float] = (0, "", 0.0)
         #: OSQP's workspace is brought up to date only when OSQP runs (a held step skips it):
         #: whether it lags, and the matrices changed since it was last updated
@@ -564,6 +570,7 @@ class HybridBackend(OsqpBackend):
         self._x_warm, self._y_warm = np.zeros_like(problem.q), np.zeros_like(problem.l)
         self._warm_given = False
         self._hold = self._hold_left = self._streak = 0
+        self._fresh = True
         self._stale = self._stale_P = self._stale_A = False
         self._osqp_warm = None
 
@@ -683,18 +690,23 @@ class HybridBackend(OsqpBackend):
 
     def _handed_over(self, probe: bool) -> None:
         """A QP OSQP left to the interior point, which solved it: after ``ipm_hold_after`` in
-        a row, hold ``ipm_hold`` solves; after a probe that OSQP failed, twice as long as the
-        last hold, up to ``ipm_hold_max``."""
+        a row (``ipm_hold_after_setup`` before the first hold and before any QP OSQP solved
+        since the set-up), hold ``ipm_hold`` solves; after a probe that OSQP failed, twice as
+        long as the last hold, up to ``ipm_hold_max``."""
         base, cap = int(self.settings["ipm_hold"]), int(self.settings["ipm_hold_max"])
+        after = int(self.settings["ipm_hold_after_setup" if self._fresh else "ipm_hold_after"])
         self._streak += 1
         if probe:
             self._hold = min(2 * self._hold, cap)
-        elif self._streak >= int(self.settings["ipm_hold_after"]):
+        elif self._streak >= after:
             self._hold = base
         self._hold_left = self._hold
+        if self._hold:
+            self._fresh = False
 
     def _end_hold(self) -> None:
         self._hold = self._hold_left = self._streak = 0
+        self._fresh = False
 
     def _interior(self, first: SolveResult | None, x0: FloatArray | None,
                   y0: FloatArray | None, start: float, how: str) -> SolveResult | None:

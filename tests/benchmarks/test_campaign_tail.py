@@ -14,17 +14,21 @@ from sim.campaign.core import draw_scenario
 
 def test_the_windy_fault_free_runs_are_run_on_every_backend(tmp_path, capsys):
     out = tmp_path / "ct.json"
+    first_hold = '{"name": "first hold after 2", "solver": "osqp_ipm", "settings": ' \
+        '{"ipm_hold_after_setup": 2}}'
     assert campaign_tail.main(["--runs", "6", "--backends", "osqp_ipm,osqp",
-                               "--json", str(out)]) == 0
+                               "--candidate", first_hold, "--json", str(out)]) == 0
     record = json.loads(out.read_text())
     config = CampaignConfig(runs=6, seed=0)
     kept = [k for k in range(6) if (s := draw_scenario(config, k)).winds and s.faults is None]
     assert [r["run"] for r in record["rows"]] == kept
     for row in record["rows"]:
-        for backend in ("osqp_ipm", "osqp"):
+        for backend in ("osqp_ipm", "osqp", "first hold after 2"):
             stats = row[backend]["landers"]
             assert stats and all(x["median"] <= x["p99"] <= x["max"] for x in stats)
-    assert [s["backend"] for s in record["summaries"]] == ["osqp_ipm", "osqp"]
+    assert [s["backend"] for s in record["summaries"]] == ["osqp_ipm", "osqp",
+                                                          "first hold after 2"]
+    assert "--candidate '" in record["command"] and "ipm_hold_after_setup" in record["command"]
     assert all(s["runs"] == len(kept) for s in record["summaries"])
     assert "osqp_ipm" in capsys.readouterr().out
 
@@ -32,7 +36,17 @@ def test_the_windy_fault_free_runs_are_run_on_every_backend(tmp_path, capsys):
 @pytest.mark.parametrize(("argv", "flag"), [(["--runs", "0"], "--runs"),
                                             (["--runs", "1"], "--runs"),
                                             (["--backends", "nosuch"], "--backends"),
-                                            (["--seed", "-1"], "--seed")])
+                                            (["--seed", "-1"], "--seed"),
+                                            (["--candidate", "{"], "--candidate"),
+                                            (["--candidate", '{"name": "x"}'], "--candidate"),
+                                            (["--candidate", '{"solver": "nosuch"}'],
+                                             "--candidate: solver"),
+                                            (["--candidate", '{"solver": "osqp", '
+                                                             '"settings": 3}'],
+                                             "--candidate: settings"),
+                                            (["--backends", "osqp", "--candidate",
+                                              '{"name": "osqp", "solver": "osqp"}'],
+                                             "--candidate")])
 def test_bad_flags_are_one_line_errors(argv, flag, capsys):
     assert campaign_tail.main(argv) == 2
     err = capsys.readouterr().err.strip()

@@ -518,24 +518,47 @@ def _record_paths(backend):
     ({}, [3, 6, 12, 12]),  # the default: hold 3, probe, hold twice as long, up to 12
     ({"ipm_hold": 4, "ipm_hold_max": 4}, [4, 4, 4, 4]),  # no doubling
     ({"ipm_hold": 2, "ipm_hold_max": 32}, [2, 4, 8, 16]),  # twice as long after each probe
-    ({"ipm_hold": 1, "ipm_hold_after": 3, "ipm_hold_max": 2}, [1, 2, 2, 2]),
+    ({"ipm_hold": 1, "ipm_hold_after": 3, "ipm_hold_after_setup": 3, "ipm_hold_max": 2},
+     [1, 2, 2, 2]),
+    ({"ipm_hold_after_setup": 2}, [3, 6, 12, 12]),  # the first hold after two handovers
     ({"ipm_hold": 0}, [])])  # no hold
 def test_hybrid_holds_the_interior_point_after_handovers_in_a_row(quad_setup, settings, holds):
     """With OSQP never solving within its budget (1 iteration), the hybrid goes straight to
-    the interior point after ``ipm_hold_after`` handovers in a row, for ``ipm_hold`` solves,
-    then probes OSQP again, holding again after each probe that fails (twice as long, up to
-    ``ipm_hold_max``). The held solves solve the same QPs: the closed loop is Clarabel's."""
+    the interior point after ``ipm_hold_after_setup`` handovers in a row (a new workspace),
+    for ``ipm_hold`` solves, then probes OSQP again, holding again after each probe that fails
+    (twice as long, up to ``ipm_hold_max``). The held solves solve the same QPs: the closed
+    loop is Clarabel's."""
     hybrid = mpc(quad_setup, "osqp_ipm", solver_settings={"admm_budget": 1, **settings})
     paths = _record_paths(hybrid.backend)
     x, plans = closed_loop(hybrid, steps=30)
     assert all(p.status is SolveStatus.SOLVED and not p.fallback for p in plans)
-    expected = ["after"] * (settings.get("ipm_hold_after", 2) if holds else 12)
+    expected = ["after"] * (settings.get("ipm_hold_after_setup", 1) if holds else 12)
     for h in holds:
         expected += ["held"] * h + ["after"]
-    n = min(len(expected), len(paths), 24)  # later, OSQP solves the settled loop in 1
+    # later, OSQP solves the settled loop in 1 (a probe there is solved: the hold ends)
+    settled = paths.index("osqp") if "osqp" in paths else len(paths)
+    n = min(len(expected), settled, 24)
     assert n >= 12 and paths[:n] == expected[:n]
     reference, _ = closed_loop(mpc(quad_setup, "clarabel_qp"), steps=30)
     assert np.max(np.abs(x - reference)) < 1e-3
+
+
+def test_after_a_qp_osqp_solved_the_hold_waits_for_ipm_hold_after_handovers(quad_setup):
+    """``ipm_hold_after_setup`` (1) counts only on a new workspace: once OSQP has solved a QP
+    (the hold ends), ``ipm_hold_after`` (2) handovers in a row start the next hold; set up
+    again, one does."""
+    backend = mpc(quad_setup, "osqp_ipm").backend
+    backend.setup(backend._problem)
+    backend._handed_over(False)
+    assert backend._hold_left == 3  # a new workspace: the first handover starts the hold
+    backend._end_hold()  # OSQP solved a QP
+    backend._handed_over(False)
+    assert backend._hold_left == 0
+    backend._handed_over(False)
+    assert backend._hold_left == 3
+    backend.setup(backend._problem)
+    backend._handed_over(False)
+    assert backend._hold_left == 3
 
 
 def test_the_hybrids_recorded_settings_given_back_are_the_same_settings(quad_setup):
@@ -565,7 +588,8 @@ def test_a_held_interior_point_that_fails_hands_the_qp_to_osqp_alone(quad_setup,
     a second interior point on the same QP, and the hold ends."""
     from ltv_mpc.solvers.ipm_ import InteriorPoint
 
-    hybrid = mpc(quad_setup, "osqp_ipm", solver_settings={"admm_budget": 1})
+    hybrid = mpc(quad_setup, "osqp_ipm",
+                 solver_settings={"admm_budget": 1, "ipm_hold_after_setup": 2})
     paths = _record_paths(hybrid.backend)
     real, calls = InteriorPoint.solve, {"n": 0}
 
@@ -595,7 +619,8 @@ def test_osqp_after_held_solves_solves_the_current_qp(quad_setup, monkeypatch):
 
     tight = {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 20000}
     hybrid = mpc(quad_setup, "osqp_ipm", solver_settings={**tight, "admm_budget": 20000,
-                                                          "ipm_hold": 2, "ipm_hold_max": 2})
+                                                          "ipm_hold": 2, "ipm_hold_max": 2,
+                                                          "ipm_hold_after_setup": 2})
     paths = _record_paths(hybrid.backend)
     real = OsqpBackend.solve
     calls = {"n": 0}
