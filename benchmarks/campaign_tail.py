@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import sys
 from pathlib import Path
 from typing import Any
@@ -74,7 +75,9 @@ def candidate(text: str, backends: list[str]) -> tuple[str, str, dict[str, Any]]
         raise ValueError(f"got {text!r}, expected a JSON object with keys among "
                          f"{', '.join(keys)}, the solver given")
     name, solver = str(value.get("name") or text), value["solver"]
-    settings = value.get("settings") or {}
+    settings = value.get("settings", {})
+    if name == "run":
+        raise ValueError("name: got 'run', expected another name (each row's run number)")
     if solver not in backends:
         raise ValueError(f"solver: got {solver!r}, expected an installed backend among "
                          f"{', '.join(backends)}")
@@ -137,6 +140,8 @@ def _fail(message: str) -> int:
 def main(argv: list[str] | None = None) -> int:
     """Draw, run, print (and save) the comparison."""
     from ltv_mpc import available_backends
+    from ltv_mpc.errors import LtvMpcError
+    from ltv_mpc.solvers.registry import make_backend
     from sim.bench.threads import pinned_threads
     from sim.campaign import CampaignConfig
     from sim.campaign.core import draw_scenario
@@ -176,7 +181,8 @@ def main(argv: list[str] | None = None) -> int:
     for text in args.candidate:
         try:
             runs.append(candidate(text, list(available_backends())))
-        except ValueError as exc:
+            make_backend(runs[-1][1], runs[-1][2])  # the backend's own checks, before any run
+        except (ValueError, LtvMpcError) as exc:
             return _fail(f"--candidate: {exc}")
     names = [r[0] for r in runs]
     if len(set(names)) < len(names):
@@ -191,14 +197,17 @@ def main(argv: list[str] | None = None) -> int:
         return _fail(f"--runs: none of the {args.runs} drawn runs has a wind and no fault, "
                      "expected more runs")
     rows: list[dict[str, Any]] = []
-    with pinned_threads(1):
-        for _, scenario in kept[:1]:  # compile and fill the caches before any timing
-            for _, b, settings in runs:
-                run_once(scenario, b, settings)
-        for j, (k, scenario) in enumerate(kept):
-            order = runs if j % 2 == 0 else runs[::-1]
-            rows.append({"run": k, **{name: run_once(scenario, b, settings)
-                                      for name, b, settings in order}})
+    try:
+        with pinned_threads(1):
+            for _, scenario in kept[:1]:  # compile and fill the caches before any timing
+                for _, b, settings in runs:
+                    run_once(scenario, b, settings)
+            for j, (k, scenario) in enumerate(kept):
+                order = runs if j % 2 == 0 else runs[::-1]
+                rows.append({"run": k, **{name: run_once(scenario, b, settings)
+                                          for name, b, settings in order}})
+    except LtvMpcError as exc:  # a setting OSQP rejects shows at the first set-up
+        return _fail(f"--candidate: {exc}")
     summaries = [summarize(rows, name) for name in names]
     for sm in summaries:
         m = sm["median_of"]
@@ -211,7 +220,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.json is not None:
         command = "python -m benchmarks.campaign_tail " + " ".join(
             ["--runs", str(args.runs), "--seed", str(args.seed), "--backends",
-             ",".join(backends)] + [f"--candidate '{text}'" for text in args.candidate])
+             ",".join(backends)] + [f"--candidate {shlex.quote(text)}" for text in args.candidate])
         args.json.write_text(json.dumps({"command": command, "seed": args.seed,
                                          "drawn": args.runs, "load_average": _load(),
                                          "summaries": summaries, "rows": rows}, indent=1)

@@ -522,20 +522,21 @@ class MPC:
         hi = np.where(np.isnan(hi), m.x_upper, hi)
         if np.any(lo > hi):
             raise bad_value("x_lower", lo.tolist(), "bounds at most x_upper")
-        self._box_rows(np.flatnonzero(np.isfinite(lo) | np.isfinite(hi)))
-        if self._soft is not None:
+        added = self._box_rows(np.flatnonzero(np.isfinite(lo) | np.isfinite(hi)))
+        if added and self._soft is not None:
             self._soft._box_rows(np.asarray(sorted(self._extra_boxed), dtype=np.int64))
         self._write_state_boxes(lo, hi)
 
-    def _box_rows(self, states: IntArray) -> None:
+    def _box_rows(self, states: IntArray) -> bool:
         """State-box rows for ``states`` (indices into x): the pattern is built again, keeping
-        the memory, if some of them have none."""
+        the memory, if some of them have none. Returns whether it was."""
         need = {int(i) for i in states} - set(self.layout.xbox_index.tolist())
         if need:
             inputs, nominal = self.memory.inputs, self.memory.nominal_terminal
             self._extra_boxed = self._extra_boxed | need
             self._build(self.backend)
             self.forget(inputs=inputs, nominal_terminal=nominal)
+        return bool(need)
 
     def _write_state_boxes(self, lo: FloatArray, hi: FloatArray) -> None:
         """The state-box rows of stages 1..N; the added rows' free sides at +-_FREE_BOUND (a

@@ -286,7 +286,7 @@ def _symbolic(P: sp.csc_matrix, A: sp.csc_matrix, eq: np.ndarray, soc_cols: np.n
              "rpos": by_k, "P_indptr": P.indptr, "P_indices": P.indices, "A_indptr": A.indptr,
              "A_indices": A.indices}
     # unsigned for the numeric kernels (kern.INDEX); E_pos keeps its -1 (no position)
-    largest = max(N + 1, Li.size, keys.size, A.nnz + 1, P.nnz + 1)
+    largest = max(N + 1, m + 1, Li.size, keys.size, A.nnz + 1, P.nnz + 1)
     if largest > np.iinfo(kern.INDEX).max:
         raise ConfigError(f"KKT: {largest} entries, expected at most "
                           f"{np.iinfo(kern.INDEX).max} (kern.INDEX)")
@@ -553,8 +553,10 @@ class HybridBackend(OsqpBackend):
         self._stale_P = self._stale_A = False
         self._osqp_warm: tuple[FloatArray, FloatArray | None] | None = None
 
+    own_keys = ("ipm", "osqp_max_iter", *HYBRID_DEFAULTS)
+
     def _new_solver(self, problem: QPProblem) -> Any:
-        own = ("ipm", "osqp_max_iter", *HYBRID_DEFAULTS)
+        own = self.own_keys
         settings = self.settings
         self.settings = {k: v for k, v in settings.items() if k not in own}
         try:
@@ -663,6 +665,8 @@ class HybridBackend(OsqpBackend):
                   and first.status is not SolveStatus.TIME_LIMIT and first.status is not
                   SolveStatus.FAILED)
         if not handed or self._problem is None:
+            if first.status is SolveStatus.SOLVED:
+                self._fresh = False  # OSQP solved a QP: the workspace is no longer new
             self._end_hold()  # solved by OSQP, or a result that is no handover
             return first
         if held:  # the interior point has just failed on this QP: OSQP goes on
@@ -706,7 +710,6 @@ class HybridBackend(OsqpBackend):
 
     def _end_hold(self) -> None:
         self._hold = self._hold_left = self._streak = 0
-        self._fresh = False
 
     def _interior(self, first: SolveResult | None, x0: FloatArray | None,
                   y0: FloatArray | None, start: float, how: str) -> SolveResult | None:

@@ -37,6 +37,17 @@ DEFAULT_SETTINGS: dict[str, Any] = {
     "verbose": False,
 }
 
+
+
+def osqp_setting_names() -> frozenset[str]:
+    """The settings OSQP's ``setup`` takes (the fields of its settings object)."""
+    try:
+        fields = osqp.OSQP().ext.OSQPSettings()
+    except (AttributeError, TypeError):  # another OSQP build: no list, its own error stands
+        return frozenset()
+    return frozenset(name for name in dir(fields) if not name.startswith("_"))
+
+
 #: OSQP's default ``time_limit``, in seconds (its "no limit").
 OSQP_NO_TIME_LIMIT = 1e10
 
@@ -133,8 +144,18 @@ class OsqpBackend:
             raise self._settings_error(problem, exc) from exc
         return solver
 
+    #: This backend's setting keys besides OSQP's (listed with OSQP's in the error on an
+    #: unknown key).
+    own_keys: tuple[str, ...] = ()
+
     def _settings_error(self, problem: QPProblem, exc: Exception) -> ConfigError:
-        """A one-line error naming the first setting OSQP rejects on its own (over defaults)."""
+        """A one-line error naming the first setting OSQP rejects on its own (over defaults):
+        an unknown key with the keys there are."""
+        known = osqp_setting_names()
+        unknown = [key for key in self.settings if known and key not in known]
+        if unknown:
+            return bad_value("solver_settings key", unknown[0],
+                             f"one of {', '.join(sorted(known | set(self.own_keys)))}")
         if self.settings != DEFAULT_SETTINGS and _setup_fails(problem, DEFAULT_SETTINGS):
             first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
             return ConfigError(f"QP data: OSQP rejected them ({abbreviated(first)})")

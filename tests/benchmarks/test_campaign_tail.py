@@ -46,7 +46,21 @@ def test_the_windy_fault_free_runs_are_run_on_every_backend(tmp_path, capsys):
                                              "--candidate: settings"),
                                             (["--backends", "osqp", "--candidate",
                                               '{"name": "osqp", "solver": "osqp"}'],
-                                             "--candidate")])
+                                             "--candidate"),
+                                            (["--candidate", '{"solver": "osqp", '
+                                                             '"settings": []}'],
+                                             "--candidate: settings"),
+                                            (["--candidate", '{"name": "run", '
+                                                             '"solver": "osqp"}'],
+                                             "--candidate: name"),
+                                            (["--candidate", '{"solver": "osqp_ipm", "settings":'
+                                                             ' {"ipm_hold_after_setup": 0}}'],
+                                             "--candidate: solver_settings["
+                                             "'ipm_hold_after_setup']"),
+                                            # OSQP's own keys are checked at its set-up
+                                            (["--runs", "3", "--backends", "osqp", "--candidate",
+                                              '{"solver": "osqp", "settings": {"eps_rell": 1}}'],
+                                             "--candidate: solver_settings key: got 'eps_rell'")])
 def test_bad_flags_are_one_line_errors(argv, flag, capsys):
     assert campaign_tail.main(argv) == 2
     err = capsys.readouterr().err.strip()

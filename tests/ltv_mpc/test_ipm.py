@@ -545,13 +545,21 @@ def test_hybrid_holds_the_interior_point_after_handovers_in_a_row(quad_setup, se
 
 def test_after_a_qp_osqp_solved_the_hold_waits_for_ipm_hold_after_handovers(quad_setup):
     """``ipm_hold_after_setup`` (1) counts only on a new workspace: once OSQP has solved a QP
-    (the hold ends), ``ipm_hold_after`` (2) handovers in a row start the next hold; set up
-    again, one does."""
-    backend = mpc(quad_setup, "osqp_ipm").backend
+    (a time limit does not count), ``ipm_hold_after`` (2) handovers in a row start the next
+    hold; set up again, one does."""
+    backend = mpc(quad_setup, "osqp_ipm", solver_settings={"admm_budget": 4000}).backend
     backend.setup(backend._problem)
     backend._handed_over(False)
     assert backend._hold_left == 3  # a new workspace: the first handover starts the hold
-    backend._end_hold()  # OSQP solved a QP
+    backend.setup(backend._problem)
+    backend.set_time_limit(1e-9)  # a result that is no handover: still a new workspace
+    assert backend.solve().status is SolveStatus.TIME_LIMIT
+    backend.set_time_limit(None)
+    backend._handed_over(False)
+    assert backend._hold_left == 3
+    backend.setup(backend._problem)
+    first = backend.solve()  # OSQP solves it (within its budget of 4000)
+    assert first.status is SolveStatus.SOLVED and "interior" not in first.raw_status
     backend._handed_over(False)
     assert backend._hold_left == 0
     backend._handed_over(False)
@@ -664,7 +672,11 @@ def test_hybrid_goes_on_with_admm_when_the_interior_point_fails(quad_setup):
     ({"ipm": {"warm_mu": 0}}, "warm_mu"), ({"ipm": {"warm_start": "yes"}}, "warm_start"),
     ({"ipm": {"eps_infeasible": -1e-4}}, "['ipm']['eps_infeasible']: got -0.0001, expected a "
                                          "finite number >= 0"),
-    ({"osqp_max_iter": 0}, "['osqp_max_iter']")])
+    ({"osqp_max_iter": 0}, "['osqp_max_iter']"),
+    # a misspelled key: the keys there are, OSQP's and the hybrid's
+    ({"ipm_hold_aftr_setup": 2}, "solver_settings key: got 'ipm_hold_aftr_setup', expected "
+                                 "one of adaptive_rho"),
+    ({"ipm_hold_aftr_setup": 2}, "ipm_hold_after_setup"), ({"eps_rell": 1e-3}, "eps_rel, ")])
 def test_bad_settings_are_one_line_errors(quad_setup, settings, field):
     with pytest.raises(ConfigError) as err:
         mpc(quad_setup, "osqp_ipm", solver_settings=settings)
