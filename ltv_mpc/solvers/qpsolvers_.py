@@ -107,6 +107,9 @@ class QpsolversBackend:
         qpsolvers forwards the settings to the solver at every solve; a bad one would otherwise
         turn every step into a failed solve (a fallback) instead of one error naming it.
         """
+        unknown = _unknown_setting(self.solver_name, list(self.settings))
+        if unknown is not None:
+            raise bad_value("solver_settings key", unknown[0], unknown[1])
         if self._trial({}) is not None:
             return  # the solver fails on this QP whatever the settings: not theirs to answer
         for key, value in self.settings.items():
@@ -204,6 +207,31 @@ class QpsolversBackend:
         iterations = _iterations(sol.extras)
         return SolveResult(status=checked(status, x), x=x, y=None, iterations=iterations,
                            solve_ms=elapsed, raw_status="found" if sol.found else "not found")
+
+
+def _unknown_setting(solver: str, keys: list[str]) -> tuple[str, str] | None:
+    """The first of ``keys`` that ``solver`` does not know, with what is expected, for the
+    solvers whose qpsolvers interface drops an unknown setting without a word (PIQP: the
+    fields of its settings object; HiGHS: the options it accepts); ``None`` when all are
+    known, or for the other solvers, which reject an unknown setting themselves (the trial
+    solves of :meth:`QpsolversBackend._check_settings`)."""
+    if solver == "piqp":
+        import piqp
+
+        fields = piqp.SparseSolver().settings
+        known = sorted(name for name in dir(fields) if not name.startswith("_"))
+        for key in keys:
+            if key not in known:
+                return key, f"one of piqp's settings: {', '.join(known)}"
+    if solver == "highs":
+        import highspy
+
+        highs = highspy.Highs()
+        highs.setOptionValue("output_flag", False)  # no message for the unknown one
+        for key in keys:
+            if highs.getOptionValue(key)[0] != highspy.HighsStatus.kOk:
+                return key, "a HiGHS option name (see the HiGHS options documentation)"
+    return None
 
 
 def _iterations(extras: Mapping[str, Any]) -> int:

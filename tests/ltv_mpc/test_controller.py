@@ -324,6 +324,26 @@ def test_a_setting_a_qpsolvers_backend_refuses_is_a_config_error_at_set_up(boat_
             solver_settings={"foo": 1}, **extra)
 
 
+@pytest.mark.parametrize(("solver", "expected"), [("piqp", "one of piqp's settings: "),
+                                                   ("highs", "a HiGHS option name")])
+def test_a_setting_a_qpsolvers_backend_would_drop_unread_is_a_config_error(boat_setup, solver,
+                                                                           expected):
+    """qpsolvers gives PIQP and HiGHS an unknown setting without a word (PIQP warns only when
+    verbose, HiGHS returns an error status): the backend names it at set-up; a known one
+    passes."""
+    if solver not in available_backends():
+        pytest.skip(f"{solver} not installed")
+    model, Q, R, extra = boat_setup
+    with pytest.raises(ConfigError, match=f"solver_settings key: got 'eps_abss', expected "
+                                          f"{expected}") as info:
+        MPC(model, horizon=1.0, dt=0.1, Q=Q, R=R, solver=solver, terminal="polytope",
+            solver_settings={"eps_abss": 1e-6}, **extra)
+    assert "\n" not in str(info.value)
+    known = {"piqp": {"eps_abs": 1e-6}, "highs": {"time_limit": 10.0}}[solver]
+    MPC(model, horizon=1.0, dt=0.1, Q=Q, R=R, solver=solver, terminal="polytope",
+        solver_settings=known, **extra)
+
+
 @pytest.fixture(scope="module")
 def quad_mpc(quad_setup):
     model, kwargs = _quad_kwargs(quad_setup)
